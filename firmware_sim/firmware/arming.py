@@ -1,0 +1,44 @@
+"""Pre-arm checks; each failure carries the reason a pilot would be told."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flightmath.params import spec
+
+
+@dataclass(frozen=True)
+class ArmingParams:
+    max_tilt_deg: float = spec(10.0, gt=0.0, le=60.0, unit="deg")
+    max_throttle: float = spec(0.05, ge=0.0, le=0.5, doc="throttle must be below this")
+    stick_hold_s: float = spec(1.0, ge=0.0, le=10.0, unit="s",
+                               doc="throttle low + yaw full right (left) this long arms (disarms)")
+
+
+@dataclass(frozen=True)
+class Health:
+    """What the firmware knows about its inputs at this tick."""
+    imu_ok: bool
+    mag_ok: bool
+    sonar_ok: bool
+    rc_ok: bool
+
+
+def arming_failures(throttle: float, roll_rad: float, pitch_rad: float, health: Health,
+                    params: ArmingParams, throttle_required: bool = True) -> list[str]:
+    """Empty when arming is allowed; otherwise the reasons, most important first."""
+    reasons = []
+    if not health.imu_ok:
+        reasons.append("IMU unhealthy: no samples or saturated")
+    if not health.mag_ok:
+        reasons.append("compass unhealthy: no recent sample or overflow")
+    if not health.sonar_ok:
+        reasons.append("sonar unhealthy: no recent reading")
+    if throttle_required and not health.rc_ok:
+        reasons.append("RC not present")
+    if throttle_required and health.rc_ok and throttle > params.max_throttle:
+        reasons.append(f"throttle not low ({throttle:.2f} > {params.max_throttle:.2f})")
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll_rad) * math.cos(pitch_rad)))))
+    if tilt > params.max_tilt_deg:
+        reasons.append(f"not level (tilt {tilt:.1f} deg > {params.max_tilt_deg:.1f} deg)")
+    return reasons

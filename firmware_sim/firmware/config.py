@@ -1,0 +1,73 @@
+"""Every firmware setting in one schema (configs/firmware.toml).
+
+These are the values the APM would keep in EEPROM; issue 3 exposes them over
+the MAVLink parameter protocol.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from flightmath.params import ConfigError, spec
+
+from .altitude import AltitudeParams
+from .arming import ArmingParams
+from .attitude import AttitudeGains
+from .observer import ObserverParams
+from .sticks import RcCalibration, StabilizeParams
+
+# ArduCopter flight-mode numbers, so stock tools show the right names.
+MODE_STABILIZE, MODE_ALT_HOLD, MODE_LAND, MODE_GUIDED_NOGPS = 0, 2, 9, 20
+MODE_NAMES = {MODE_STABILIZE: "STABILIZE", MODE_ALT_HOLD: "ALT_HOLD", MODE_LAND: "LAND",
+              MODE_GUIDED_NOGPS: "GUIDED_NOGPS"}
+
+
+@dataclass(frozen=True)
+class MagCalibration:
+    """(3.1): ``m~ = K_m(E, rho) m + xi``; the firmware applies (3.2).  Table 3.3."""
+    scale: tuple[float, ...] = spec((0.7755, 0.7583, 0.6833), length=3, gt=0.1, le=10.0)
+    misalignment_rad: tuple[float, ...] = spec((-0.0421, 0.0078, -0.0464), length=3,
+                                               ge=-0.5, le=0.5, unit="rad")
+    offset_gauss: tuple[float, ...] = spec((0.0952, 0.0045, 0.0854), length=3, ge=-2.0, le=2.0,
+                                           unit="G")
+
+
+@dataclass(frozen=True)
+class LandParams:
+    descent_rate_m_s: float = spec(0.5, gt=0.0, le=3.0, unit="m/s")
+    final_descent_rate_m_s: float = spec(0.25, gt=0.0, le=3.0, unit="m/s",
+                                         doc="below final_height_m")
+    final_height_m: float = spec(0.6, gt=0.0, le=10.0, unit="m")
+    touchdown_height_m: float = spec(0.2, gt=0.0, le=2.0, unit="m",
+                                     doc="sonar height at which the gear is on the deck")
+    touchdown_hold_s: float = spec(1.0, gt=0.0, le=10.0, unit="s")
+
+
+@dataclass(frozen=True)
+class FirmwareParams:
+    loop_rate_hz: int = spec(100, ge=50, le=1000, unit="Hz", doc="thesis 3.1.2")
+    mag_rate_hz: int = spec(50, ge=1, le=100, unit="Hz")
+    sonar_rate_hz: int = spec(20, ge=1, le=100, unit="Hz")
+    mag_ref_ned_gauss: tuple[float, ...] = spec((0.15550, -0.01036, 0.54601), length=3,
+                                                ge=-2.0, le=2.0, unit="G",
+                                                doc="Thunder Bay (thesis 3.2.2)")
+    flight_modes: tuple[int, ...] = spec((0, 0, 2, 2, 9, 9), length=6, ge=0, le=27,
+                                         doc="RC channel 5 bands, ArduCopter FLTMODE1..6")
+    observer: ObserverParams = ObserverParams()
+    attitude: AttitudeGains = AttitudeGains()
+    altitude: AltitudeParams = AltitudeParams()
+    stabilize: StabilizeParams = StabilizeParams()
+    rc: RcCalibration = RcCalibration()
+    arming: ArmingParams = ArmingParams()
+    land: LandParams = LandParams()
+    mag_calibration: MagCalibration = MagCalibration()
+
+    def __post_init__(self):
+        for name in ("mag_rate_hz", "sonar_rate_hz"):
+            rate = getattr(self, name)
+            if self.loop_rate_hz % rate:
+                raise ConfigError("", name, f"must divide loop_rate_hz ({self.loop_rate_hz}) "
+                                  "so the sub-rate is a whole number of ticks")
+        for i, mode in enumerate(self.flight_modes):
+            if mode not in MODE_NAMES or mode == MODE_GUIDED_NOGPS:
+                raise ConfigError("", f"flight_modes[{i}]",
+                                  "expected 0 (STABILIZE), 2 (ALT_HOLD) or 9 (LAND)")

@@ -1,0 +1,264 @@
+"""The 100 Hz firmware tick: sensors -> observer -> setpoint -> attitude law -> mixer -> PWM.
+
+Everything the APM would do between reading its pins and writing its timers.
+It sees only a :class:`firmware_sim.hal.SensorFrame` (raw counts) and returns
+four ESC pulse widths.  Sub-rates come from the tick counter, never a clock:
+the magnetometer is read every ``loop/mag`` ticks, the sonar every
+``loop/sonar`` ticks, so the same loop runs in lockstep and in real time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightmath.magnetometer_model import correct, soft_iron_matrix
+from flightmath.quaternion import to_euler, to_matrix
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle
+from firmware_sim import hal
+
+from .altitude import (AltitudeHoldState, HeightEstimate, altitude_thrust, correct_height,
+                       predict_height, vertical_accel_up)
+from .arming import Health, arming_failures
+from .attitude import attitude_torque
+from .config import MODE_ALT_HOLD, MODE_LAND, MODE_NAMES, MODE_STABILIZE, FirmwareParams
+from .mixer import Mixer
+from .observer import Observer, ObserverState
+from .sticks import Sticks, stabilize_setpoint, sticks_from_rc, throttle_thrust
+
+# ArduCopter's six flight-mode PWM bands on channel 5.
+_MODE_BANDS_US = (1230, 1360, 1490, 1620, 1749)
+
+
+@dataclass
+class FirmwareStatus:
+    """What the firmware knows after a tick (for telemetry and logs)."""
+    tick: int = 0
+    armed: bool = False
+    mode: int = MODE_STABILIZE
+    q: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mag_gauss: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    height_m: float = 0.0
+    climb_rate_m_s: float = 0.0
+    sonar_m: float = float("nan")
+    q_desired: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    thrust_n: float = 0.0
+    torque_n_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pwm_us: tuple[int, int, int, int] = (0, 0, 0, 0)
+    mixer_saturated: bool = False
+    health: Health = Health(False, False, False, False)
+    last_message: str = ""
+    messages: list[str] = field(default_factory=list)
+
+
+class Firmware:
+    def __init__(self, params: FirmwareParams, vehicle: Vehicle):
+        self.params = params
+        self.vehicle = vehicle
+        self.dt = 1.0 / params.loop_rate_hz
+        self.mag_every = params.loop_rate_hz // params.mag_rate_hz
+        self.sonar_every = params.loop_rate_hz // params.sonar_rate_hz
+        self.observer = Observer(params.observer, params.mag_ref_ned_gauss)
+        self.mixer = Mixer(vehicle)
+        cal = params.mag_calibration
+        self._mag_K = soft_iron_matrix(cal.scale, cal.misalignment_rad)
+        self._mag_b = np.asarray(cal.offset_gauss)
+        self.state = ObserverState()
+        self.height = HeightEstimate()
+        self.alt_hold = AltitudeHoldState()
+        self.status = FirmwareStatus()
+        self.tick_count = 0
+        self.armed = False
+        self.mode = MODE_STABILIZE
+        self._mode_from_rc = True
+        self._yaw_target = 0.0
+        self._height_target = 0.0
+        self._stick_timer_s = 0.0
+        self._touchdown_timer_s = 0.0
+        self._last = {"imu": -10**9, "mag": -10**9, "sonar": -10**9, "rc": -10**9}
+        self._mag = np.zeros(3)
+        self._mag_overflow = False
+        self._imu_saturated = False
+        self._gyro = np.zeros(3)
+        self._accel = np.array([0.0, 0.0, -GRAVITY_M_S2])
+        self._sticks = Sticks()
+        self._rc_mode_us: int | None = None
+
+    # ----------------------------------------------------------------- stages
+    def _read_sensors(self, frame: hal.SensorFrame) -> None:
+        k = self.tick_count
+        if frame.imu:
+            g = np.mean([s.gyro_lsb for s in frame.imu], axis=0)
+            a = np.mean([s.accel_lsb for s in frame.imu], axis=0)
+            extreme = (hal.INT16_MIN, hal.INT16_MAX)
+            self._imu_saturated = any(v in extreme for s in frame.imu
+                                      for v in (*s.gyro_lsb, *s.accel_lsb))
+            self._gyro = hal.gyro_to_rad_s(g)
+            self._accel = hal.accel_to_m_s2(a)
+            self._last["imu"] = k
+        if k % self.mag_every == 0 and frame.mag is not None:
+            self._mag_overflow = hal.MAG_OVERFLOW in frame.mag.mag_lsb
+            if not self._mag_overflow:
+                self._mag = correct(hal.mag_to_gauss(frame.mag.mag_lsb), self._mag_K, self._mag_b)  # (3.2)
+                self._last["mag"] = k
+        if frame.rc is not None:
+            self._sticks = sticks_from_rc(frame.rc.channels_us[:4], self.params.rc)
+            self._rc_mode_us = frame.rc.channels_us[4] if len(frame.rc.channels_us) > 4 else None
+            self._last["rc"] = k
+        self._sonar_new = None
+        if k % self.sonar_every == 0 and frame.sonar is not None:
+            self._sonar_new = frame.sonar.range_in * hal.INCH_M
+            self._last["sonar"] = k
+
+    def _health(self) -> Health:
+        k, hz = self.tick_count, self.params.loop_rate_hz
+        fresh = lambda name, s: (k - self._last[name]) <= s * hz  # noqa: E731
+        return Health(imu_ok=fresh("imu", 0.05) and not self._imu_saturated,
+                      mag_ok=fresh("mag", 0.1) and not self._mag_overflow,
+                      sonar_ok=fresh("sonar", self.params.altitude.sonar_timeout_s),
+                      rc_ok=fresh("rc", 0.5))
+
+    def _estimate(self) -> None:
+        self.state = self.observer.step(self.state, self._gyro, self._accel, self._mag, self.dt)
+        rot = to_matrix(self.state.q)
+        self.height = predict_height(self.height, vertical_accel_up(rot, self._accel), self.dt)
+        if self._sonar_new is not None:
+            # The beam is along body z; its range times R33 is the vertical height.
+            h = self._sonar_new * max(rot[2, 2], 0.5)
+            self.height = correct_height(self.height, h, self.sonar_every * self.dt,
+                                         self.params.altitude)
+        self._r33 = rot[2, 2]
+
+    def _rc_mode(self) -> int | None:
+        if not self._mode_from_rc or self._rc_mode_us is None:
+            return None
+        band = sum(self._rc_mode_us > edge for edge in _MODE_BANDS_US)
+        return self.params.flight_modes[band]
+
+    def _arm_logic(self, health: Health) -> None:
+        s, p = self._sticks, self.params.arming
+        low = s.throttle <= p.max_throttle
+        if low and abs(s.yaw) > 0.9:
+            self._stick_timer_s += self.dt
+        else:
+            self._stick_timer_s = 0.0
+        if self._stick_timer_s >= p.stick_hold_s:
+            self._stick_timer_s = -1e9  # one action per hold
+            if s.yaw > 0 and not self.armed:
+                self.arm()
+            elif s.yaw < 0 and self.armed:
+                self.disarm("disarmed by sticks")
+
+    def arming_failures(self) -> list[str]:
+        roll, pitch, _ = to_euler(self.state.q)
+        return arming_failures(self._sticks.throttle, roll, pitch, self._health(), self.params.arming,
+                               throttle_required=self.mode in (MODE_STABILIZE,))
+
+    def arm(self) -> list[str]:
+        """Arm if the checks pass; returns the reasons it refused (empty: armed)."""
+        reasons = self.arming_failures()
+        if reasons:
+            self._say("Arm: " + reasons[0])
+            return reasons
+        self.armed = True
+        self.alt_hold = AltitudeHoldState()
+        self._height_target = self.height.height_m
+        self._yaw_target = float(to_euler(self.state.q)[2])
+        self._say("Arming motors")
+        return []
+
+    def disarm(self, why: str = "disarmed") -> None:
+        if self.armed:
+            self.armed = False
+            self._say(why)
+
+    def set_mode(self, mode: int, from_rc: bool = False) -> bool:
+        if mode not in MODE_NAMES:
+            return False
+        if mode != self.mode:
+            if mode in (MODE_ALT_HOLD, MODE_LAND):
+                self._height_target = self.height.height_m
+                self.alt_hold = AltitudeHoldState()
+            self._touchdown_timer_s = 0.0
+            self.mode = mode
+            self._say(f"Mode {MODE_NAMES[mode]}")
+        if not from_rc:
+            self._mode_from_rc = False  # a ground-station choice wins until RC moves
+        return True
+
+    def _say(self, text: str) -> None:
+        self.status.messages.append(text)
+        self.status.last_message = text
+
+    def _setpoint(self) -> tuple[np.ndarray, float]:
+        """Desired attitude and collective thrust for the active mode."""
+        s, p, dt = self._sticks, self.params, self.dt
+        if not self.armed:
+            self._yaw_target = float(to_euler(self.state.q)[2])
+        q_d, self._yaw_target = stabilize_setpoint(s, self._yaw_target, dt, p.stabilize)
+        if self.mode == MODE_STABILIZE:
+            return q_d, throttle_thrust(s.throttle, self.vehicle.max_collective_thrust_n)
+        alt = p.altitude
+        if self.mode == MODE_ALT_HOLD:
+            stick = s.throttle - 0.5
+            band = alt.stick_deadband
+            climb = 0.0 if abs(stick) <= band else \
+                math.copysign((abs(stick) - band) / (0.5 - band), stick) * alt.max_climb_rate_m_s
+        else:  # LAND: level-ish (pilot may still nudge) and a fixed descent profile
+            lp = p.land
+            rate = lp.descent_rate_m_s if self.height.height_m > lp.final_height_m \
+                else lp.final_descent_rate_m_s
+            climb = -rate
+        # Move the target with the commanded climb, but never let it run away
+        # from the vehicle (on the ground it would wind the loop up).
+        self._height_target = float(np.clip(self._height_target + climb * dt,
+                                             self.height.height_m - 0.5, self.height.height_m + 0.5))
+        thrust, self.alt_hold = altitude_thrust(self.alt_hold, self.height, self._height_target,
+                                                climb, self._r33, self.vehicle.mass_kg, dt, alt)
+        return q_d, thrust
+
+    def _land_detector(self) -> None:
+        if not (self.armed and self.mode == MODE_LAND):
+            return
+        lp = self.params.land
+        down = (self.height.height_m < lp.touchdown_height_m and abs(self.height.climb_rate_m_s) < 0.15)
+        self._touchdown_timer_s = self._touchdown_timer_s + self.dt if down else 0.0
+        if self._touchdown_timer_s >= lp.touchdown_hold_s:
+            self.disarm("Landed: disarming")
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, frame: hal.SensorFrame) -> tuple[int, int, int, int]:
+        self._read_sensors(frame)
+        health = self._health()
+        self._estimate()
+        rc_mode = self._rc_mode()
+        if rc_mode is not None:
+            self.set_mode(rc_mode, from_rc=True)
+        self._arm_logic(health)
+        q_d, thrust = self._setpoint()
+        torque = attitude_torque(q_d, self.state.q, self._gyro, self.state.bias_rad_s,
+                                 self.params.attitude)  # (4.10)
+        self._land_detector()
+        if self.armed:
+            mix = self.mixer.mix(torque, thrust)
+            pwm = tuple(int(v) for v in self.mixer.pwm_us(mix.omega_sq))
+            saturated, thrust_out = mix.saturated, mix.thrust_n
+        else:
+            pwm = (self.vehicle.rotors.pwm_min_us,) * 4
+            saturated, thrust_out = False, 0.0
+        st = self.status
+        st.tick, st.armed, st.mode = self.tick_count, self.armed, self.mode
+        st.q, st.bias_rad_s = self.state.q, self.state.bias_rad_s
+        st.gyro_rad_s, st.accel_m_s2, st.mag_gauss = self._gyro, self._accel, self._mag
+        st.height_m, st.climb_rate_m_s = self.height.height_m, self.height.climb_rate_m_s
+        if self._sonar_new is not None:
+            st.sonar_m = self._sonar_new
+        st.q_desired, st.thrust_n, st.torque_n_m = q_d, thrust_out, torque
+        st.pwm_us, st.mixer_saturated, st.health = pwm, saturated, health
+        self.tick_count += 1
+        return pwm
+
