@@ -66,9 +66,9 @@ class Mixer:
         # Largest lambda in [0, 1] with 0 <= base + lambda yaw <= top on every rotor.
         yaw_scale = 1.0
         for i in range(4):
-            if yaw[i] > 0.0:
+            if yaw[i] > 1e-9:
                 yaw_scale = min(yaw_scale, (top - base[i]) / yaw[i])
-            elif yaw[i] < 0.0:
+            elif yaw[i] < -1e-9:
                 yaw_scale = min(yaw_scale, -base[i] / yaw[i])
         yaw_scale = max(0.0, yaw_scale)
         w2 = np.clip(base + yaw_scale * yaw, 0.0, top)  # clip only removes rounding
