@@ -96,11 +96,11 @@ def mixer_matrix(vehicle: Vehicle) -> np.ndarray:
 def omega_from_pwm(pwm_us, rotors: Rotors):
     """ESC throttle curve (4.15): ``w = (PWM - PWM_min)/(PWM_max - PWM_min) w_max``,
     clamped to ``[0, w_max]`` as a calibrated ESC saturates."""
-    frac = (np.asarray(pwm_us, dtype=float) - rotors.pwm_min_us) / (rotors.pwm_max_us - rotors.pwm_min_us)
-    return np.clip(frac, 0.0, 1.0) * rotors.omega_max_rad_s
+    lo, span, top = rotors.pwm_min_us, rotors.pwm_max_us - rotors.pwm_min_us, rotors.omega_max_rad_s
+    return np.array([min(max((p - lo) / span, 0.0), 1.0) * top for p in pwm_us])
 
 
 def pwm_from_omega(omega_rad_s, rotors: Rotors):
     """Inverse of (4.15), rounded to whole microseconds as the APM's timer emits."""
-    frac = np.clip(np.asarray(omega_rad_s, dtype=float) / rotors.omega_max_rad_s, 0.0, 1.0)
-    return np.rint(rotors.pwm_min_us + frac * (rotors.pwm_max_us - rotors.pwm_min_us)).astype(int)
+    lo, span, top = rotors.pwm_min_us, rotors.pwm_max_us - rotors.pwm_min_us, rotors.omega_max_rad_s
+    return tuple(int(round(lo + min(max(w / top, 0.0), 1.0) * span)) for w in omega_rad_s)

@@ -86,9 +86,10 @@ def altitude_thrust(state: AltitudeHoldState, est: HeightEstimate, target_height
     """Collective thrust (N) that makes ``h'' = a_cmd``; returns the new state."""
     err = target_height_m - est.height_m
     lim = params.integral_limit_m_s2
-    integral = float(np.clip(state.integral_m_s2 + params.ki_1_s3 * err * dt, -lim, lim))
+    integral = min(max(state.integral_m_s2 + params.ki_1_s3 * err * dt, -lim), lim)
     a_cmd = (params.kp_1_s2 * err + params.kd_1_s * (target_climb_m_s - est.climb_rate_m_s)
              + integral)
-    a_cmd = float(np.clip(a_cmd, -params.accel_limit_m_s2, params.accel_limit_m_s2))
+    a_lim = params.accel_limit_m_s2
+    a_cmd = min(max(a_cmd, -a_lim), a_lim)
     tilt_factor = max(r33, 0.5)  # never divide by a near-horizontal attitude
     return mass_kg * (GRAVITY_M_S2 + a_cmd) / tilt_factor, AltitudeHoldState(integral)

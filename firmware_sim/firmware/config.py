@@ -50,6 +50,8 @@ class FirmwareParams:
     mag_ref_ned_gauss: tuple[float, ...] = spec((0.15550, -0.01036, 0.54601), length=3,
                                                 ge=-2.0, le=2.0, unit="G",
                                                 doc="Thunder Bay (thesis 3.2.2)")
+    gyro_cal_s: float = spec(1.0, ge=0.0, le=10.0, unit="s",
+                             doc="gyro offsets averaged at boot while still; arming waits")
     flight_modes: tuple[int, ...] = spec((0, 0, 2, 2, 9, 9), length=6, ge=0, le=27,
                                          doc="RC channel 5 bands, ArduCopter FLTMODE1..6")
     observer: ObserverParams = ObserverParams()

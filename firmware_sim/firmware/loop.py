@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightmath.magnetometer_model import correct, soft_iron_matrix
+from flightmath.magnetometer_model import soft_iron_matrix
 from flightmath.quaternion import to_euler, to_matrix
 from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 from firmware_sim import hal
@@ -22,7 +22,8 @@ from .altitude import (AltitudeHoldState, HeightEstimate, altitude_thrust, corre
                        predict_height, vertical_accel_up)
 from .arming import Health, arming_failures
 from .attitude import attitude_torque
-from .config import MODE_ALT_HOLD, MODE_LAND, MODE_NAMES, MODE_STABILIZE, FirmwareParams
+from .config import (MODE_ALT_HOLD, MODE_GUIDED_NOGPS, MODE_LAND, MODE_NAMES, MODE_STABILIZE,
+                     FirmwareParams)
 from .mixer import Mixer
 from .observer import Observer, ObserverState
 from .sticks import Sticks, stabilize_setpoint, sticks_from_rc, throttle_thrust
@@ -67,6 +68,7 @@ class Firmware:
         cal = params.mag_calibration
         self._mag_K = soft_iron_matrix(cal.scale, cal.misalignment_rad)
         self._mag_b = np.asarray(cal.offset_gauss)
+        self._mag_K_inv = np.linalg.inv(self._mag_K)  # (3.2): m = K^-1 (m~ - b)
         self.state = ObserverState()
         self.height = HeightEstimate()
         self.alt_hold = AltitudeHoldState()
@@ -81,37 +83,61 @@ class Firmware:
         self._touchdown_timer_s = 0.0
         self._last = {"imu": -10**9, "mag": -10**9, "sonar": -10**9, "rc": -10**9}
         self._mag = np.zeros(3)
+        self._mag_reg: hal.MagSample | None = None
+        self._sonar_reg: hal.SonarSample | None = None
+        self._sonar_dt = 0.0
         self._mag_overflow = False
         self._imu_saturated = False
         self._gyro = np.zeros(3)
         self._accel = np.array([0.0, 0.0, -GRAVITY_M_S2])
         self._sticks = Sticks()
         self._rc_mode_us: int | None = None
+        # Boot-time gyro calibration, as ArduCopter does: average the gyro while
+        # the vehicle sits still, then subtract it.  Arming waits for it.
+        self._gyro_cal_ticks = int(round(params.gyro_cal_s * params.loop_rate_hz))
+        self._gyro_cal_sum = np.zeros(3)
+        self._gyro_cal_n = 0
+        self.gyro_offset_rad_s = np.zeros(3)
 
     # ----------------------------------------------------------------- stages
     def _read_sensors(self, frame: hal.SensorFrame) -> None:
         k = self.tick_count
         if frame.imu:
-            g = np.mean([s.gyro_lsb for s in frame.imu], axis=0)
-            a = np.mean([s.accel_lsb for s in frame.imu], axis=0)
+            n = len(frame.imu)
+            g = [sum(s.gyro_lsb[i] for s in frame.imu) / n for i in range(3)]
+            a = [sum(s.accel_lsb[i] for s in frame.imu) / n for i in range(3)]
             extreme = (hal.INT16_MIN, hal.INT16_MAX)
             self._imu_saturated = any(v in extreme for s in frame.imu
                                       for v in (*s.gyro_lsb, *s.accel_lsb))
-            self._gyro = hal.gyro_to_rad_s(g)
+            gyro = hal.gyro_to_rad_s(g)
+            if self._gyro_cal_n < self._gyro_cal_ticks:
+                self._gyro_cal_sum += gyro
+                self._gyro_cal_n += 1
+                self.gyro_offset_rad_s = self._gyro_cal_sum / self._gyro_cal_n
+            self._gyro = gyro - self.gyro_offset_rad_s
             self._accel = hal.accel_to_m_s2(a)
             self._last["imu"] = k
-        if k % self.mag_every == 0 and frame.mag is not None:
-            self._mag_overflow = hal.MAG_OVERFLOW in frame.mag.mag_lsb
-            if not self._mag_overflow:
-                self._mag = correct(hal.mag_to_gauss(frame.mag.mag_lsb), self._mag_K, self._mag_b)  # (3.2)
-                self._last["mag"] = k
+        # Mag and sonar samples land in their "registers" whenever the chip
+        # has one; the sub-rate task reads the register on its own ticks.
+        if frame.mag is not None:
+            self._mag_reg = frame.mag
+        if frame.sonar is not None:
+            self._sonar_reg = frame.sonar
         if frame.rc is not None:
             self._sticks = sticks_from_rc(frame.rc.channels_us[:4], self.params.rc)
             self._rc_mode_us = frame.rc.channels_us[4] if len(frame.rc.channels_us) > 4 else None
             self._last["rc"] = k
+        if k % self.mag_every == 0 and self._mag_reg is not None:
+            mag, self._mag_reg = self._mag_reg, None
+            self._mag_overflow = hal.MAG_OVERFLOW in mag.mag_lsb
+            if not self._mag_overflow:
+                self._mag = self._mag_K_inv @ (hal.mag_to_gauss(mag.mag_lsb) - self._mag_b)  # (3.2)
+                self._last["mag"] = k
         self._sonar_new = None
-        if k % self.sonar_every == 0 and frame.sonar is not None:
-            self._sonar_new = frame.sonar.range_in * hal.INCH_M
+        if k % self.sonar_every == 0 and self._sonar_reg is not None:
+            sonar, self._sonar_reg = self._sonar_reg, None
+            self._sonar_new = sonar.range_in * hal.INCH_M
+            self._sonar_dt = (k - self._last["sonar"]) * self.dt
             self._last["sonar"] = k
 
     def _health(self) -> Health:
@@ -129,7 +155,7 @@ class Firmware:
         if self._sonar_new is not None:
             # The beam is along body z; its range times R33 is the vertical height.
             h = self._sonar_new * max(rot[2, 2], 0.5)
-            self.height = correct_height(self.height, h, self.sonar_every * self.dt,
+            self.height = correct_height(self.height, h, min(self._sonar_dt, 0.2),
                                          self.params.altitude)
         self._r33 = rot[2, 2]
 
@@ -155,8 +181,10 @@ class Firmware:
 
     def arming_failures(self) -> list[str]:
         roll, pitch, _ = to_euler(self.state.q)
+        if self._gyro_cal_n < self._gyro_cal_ticks:
+            return ["gyro calibration in progress: keep the vehicle still"]
         return arming_failures(self._sticks.throttle, roll, pitch, self._health(), self.params.arming,
-                               throttle_required=self.mode in (MODE_STABILIZE,))
+                               throttle_required=self.mode != MODE_GUIDED_NOGPS)
 
     def arm(self) -> list[str]:
         """Arm if the checks pass; returns the reasons it refused (empty: armed)."""
@@ -197,7 +225,9 @@ class Firmware:
     def _setpoint(self) -> tuple[np.ndarray, float]:
         """Desired attitude and collective thrust for the active mode."""
         s, p, dt = self._sticks, self.params, self.dt
-        if not self.armed:
+        if not self.armed or s.throttle <= p.arming.max_throttle:
+            # On the ground the yaw stick arms and disarms; it must not wind
+            # up a heading the vehicle would snap to at take-off.
             self._yaw_target = float(to_euler(self.state.q)[2])
         q_d, self._yaw_target = stabilize_setpoint(s, self._yaw_target, dt, p.stabilize)
         if self.mode == MODE_STABILIZE:
@@ -215,8 +245,8 @@ class Firmware:
             climb = -rate
         # Move the target with the commanded climb, but never let it run away
         # from the vehicle (on the ground it would wind the loop up).
-        self._height_target = float(np.clip(self._height_target + climb * dt,
-                                             self.height.height_m - 0.5, self.height.height_m + 0.5))
+        h = self.height.height_m
+        self._height_target = min(max(self._height_target + climb * dt, h - 0.5), h + 0.5)
         thrust, self.alt_hold = altitude_thrust(self.alt_hold, self.height, self._height_target,
                                                 climb, self._r33, self.vehicle.mass_kg, dt, alt)
         return q_d, thrust
@@ -245,7 +275,7 @@ class Firmware:
         self._land_detector()
         if self.armed:
             mix = self.mixer.mix(torque, thrust)
-            pwm = tuple(int(v) for v in self.mixer.pwm_us(mix.omega_sq))
+            pwm = self.mixer.pwm_us(mix.omega_sq)
             saturated, thrust_out = mix.saturated, mix.thrust_n
         else:
             pwm = (self.vehicle.rotors.pwm_min_us,) * 4

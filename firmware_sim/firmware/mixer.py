@@ -20,7 +20,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
+
+from flightmath._jit import njit
 
 from flightmath.vehicle import Vehicle, mixer_matrix, pwm_from_omega
 
@@ -50,30 +54,40 @@ class Mixer:
         self._b = b
 
     def mix(self, torque_n_m, thrust_n: float) -> MixResult:
-        tau = np.asarray(torque_n_m, dtype=float)
-        mi = self.M_inv
-        rp = mi[:, 0] * tau[0] + mi[:, 1] * tau[1]
-        yaw = mi[:, 2] * tau[2]
-        top = self._w2_max
-        rp_scale = 1.0
-        spread = rp.max() - rp.min()
-        if spread > top:
-            rp_scale = top / spread
-            rp = rp * rp_scale
-        coll = thrust_n / (4.0 * self._b)
-        coll = min(max(coll, -rp.min()), top - rp.max())
-        base = rp + coll
-        # Largest lambda in [0, 1] with 0 <= base + lambda yaw <= top on every rotor.
-        yaw_scale = 1.0
-        for i in range(4):
-            if yaw[i] > 1e-9:
-                yaw_scale = min(yaw_scale, (top - base[i]) / yaw[i])
-            elif yaw[i] < -1e-9:
-                yaw_scale = min(yaw_scale, -base[i] / yaw[i])
-        yaw_scale = max(0.0, yaw_scale)
-        w2 = np.clip(base + yaw_scale * yaw, 0.0, top)  # clip only removes rounding
-        return MixResult(w2, rp_scale, yaw_scale, float(self._b * w2.sum()))
+        out = np.empty(4)
+        rp_scale, yaw_scale = _mix(float(torque_n_m[0]), float(torque_n_m[1]), float(torque_n_m[2]),
+                                   float(thrust_n), self.M_inv, self._w2_max, out)
+        return MixResult(out, rp_scale, yaw_scale, float(self._b * out.sum()))
 
-    def pwm_us(self, omega_sq) -> np.ndarray:
+    def pwm_us(self, omega_sq) -> tuple[int, ...]:
         """ESC pulse widths per (4.15)."""
-        return pwm_from_omega(np.sqrt(np.maximum(omega_sq, 0.0)), self.vehicle.rotors)
+        return pwm_from_omega([math.sqrt(max(w2, 0.0)) for w2 in omega_sq], self.vehicle.rotors)
+
+
+@njit(cache=True)
+def _mix(tau1, tau2, tau3, thrust, mi, top, out):
+    """Priority mixing into ``out`` (w^2 per rotor); returns (rp_scale, yaw_scale)."""
+    rp = np.empty(4)
+    for i in range(4):
+        rp[i] = mi[i, 0] * tau1 + mi[i, 1] * tau2
+    rp_scale = 1.0
+    spread = rp.max() - rp.min()
+    if spread > top:  # 1. roll/pitch alone do not fit: scale both, direction kept
+        rp_scale = top / spread
+        for i in range(4):
+            rp[i] *= rp_scale
+    # 2. collective as close to the demand as roll/pitch allow
+    coll = min(max(thrust * mi[0, 3], -rp.min()), top - rp.max())  # T/4b
+    # 3. the largest share of yaw that still fits on every rotor
+    yaw_scale = 1.0
+    for i in range(4):
+        y = mi[i, 2] * tau3
+        base = rp[i] + coll
+        if y > 1e-9:
+            yaw_scale = min(yaw_scale, (top - base) / y)
+        elif y < -1e-9:
+            yaw_scale = min(yaw_scale, -base / y)
+    yaw_scale = max(0.0, yaw_scale)
+    for i in range(4):
+        out[i] = min(max(rp[i] + coll + yaw_scale * mi[i, 2] * tau3, 0.0), top)  # clip: rounding only
+    return rp_scale, yaw_scale

@@ -88,116 +88,124 @@ def initial_state(position_ned_m=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0),
     return x
 
 
-@njit(cache=True)
-def _rot(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    r = np.empty((3, 3))
-    r[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[0, 1] = 2.0 * (x * y - w * z)
-    r[0, 2] = 2.0 * (x * z + w * y)
-    r[1, 0] = 2.0 * (x * y + w * z)
-    r[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    r[1, 2] = 2.0 * (y * z - w * x)
-    r[2, 0] = 2.0 * (x * z - w * y)
-    r[2, 1] = 2.0 * (y * z + w * x)
-    r[2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    return r
+@njit(cache=True, fastmath=False)
+def _contact(x, prm, plat, out):
+    """Contact force (NED, out[0:3]) and torque (body, out[3:6]) of the four feet.
 
-
-@njit(cache=True)
-def _cross(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
-
-
-@njit(cache=True)
-def contact_wrench(x, prm, plat):
-    """Total contact force (NED) and torque (body) from the four feet."""
-    r = _rot(x[6:10])
-    force = np.zeros(3)
-    torque_b = np.zeros(3)
-    w, gh = prm[_GW], prm[_GH]
-    omega = x[10:13]
+    Written in scalars: this runs five times per physics step, and small
+    numpy temporaries would cost more than the arithmetic.
+    """
+    for j in range(6):
+        out[j] = 0.0
+    w, a, b, c = x[6], x[7], x[8], x[9]
+    r00 = 1.0 - 2.0 * (b * b + c * c)
+    r01 = 2.0 * (a * b - w * c)
+    r02 = 2.0 * (a * c + w * b)
+    r10 = 2.0 * (a * b + w * c)
+    r11 = 1.0 - 2.0 * (a * a + c * c)
+    r12 = 2.0 * (b * c - w * a)
+    r20 = 2.0 * (a * c - w * b)
+    r21 = 2.0 * (b * c + w * a)
+    r22 = 1.0 - 2.0 * (a * a + b * b)
+    gw, gh = prm[_GW], prm[_GH]
+    ox, oy, oz = x[10], x[11], x[12]
     for i in range(4):
-        foot_b = np.empty(3)
-        foot_b[0] = w if i < 2 else -w
-        foot_b[1] = w if (i % 2) == 0 else -w
-        foot_b[2] = gh
-        foot = x[0:3] + r @ foot_b
-        over = (abs(foot[0] - plat[PLAT_X]) <= plat[PLAT_HALF]
-                and abs(foot[1] - plat[PLAT_Y]) <= plat[PLAT_HALF])
-        if over:
+        fx_b = gw if i < 2 else -gw
+        fy_b = gw if (i % 2) == 0 else -gw
+        fz_b = gh
+        px = x[0] + r00 * fx_b + r01 * fy_b + r02 * fz_b
+        py = x[1] + r10 * fx_b + r11 * fy_b + r12 * fz_b
+        pz = x[2] + r20 * fx_b + r21 * fy_b + r22 * fz_b
+        if abs(px - plat[PLAT_X]) <= plat[PLAT_HALF] and abs(py - plat[PLAT_Y]) <= plat[PLAT_HALF]:
             zs, vsx, vsy, vsz = plat[PLAT_Z], plat[PLAT_VX], plat[PLAT_VY], plat[PLAT_VZ]
         else:
             zs, vsx, vsy, vsz = 0.0, 0.0, 0.0, 0.0
-        depth = foot[2] - zs  # > 0: the foot is below the surface (NED z down)
+        depth = pz - zs  # > 0: the foot is below the surface (NED z down)
         if depth <= 0.0:
             continue
-        vfoot = x[3:6] + r @ _cross(omega, foot_b)
-        vrx, vry, vrz = vfoot[0] - vsx, vfoot[1] - vsy, vfoot[2] - vsz
+        # Foot velocity v + R (Omega x r_foot).
+        cx = oy * fz_b - oz * fy_b
+        cy = oz * fx_b - ox * fz_b
+        cz = ox * fy_b - oy * fx_b
+        vrx = x[3] + r00 * cx + r01 * cy + r02 * cz - vsx
+        vry = x[4] + r10 * cx + r11 * cy + r12 * cz - vsy
+        vrz = x[5] + r20 * cx + r21 * cy + r22 * cz - vsz
         fn = prm[_K] * depth + prm[_C] * vrz
         if fn <= 0.0:
             continue  # the surface never pulls
         slip = math.sqrt(vrx * vrx + vry * vry + prm[_VEPS] * prm[_VEPS])
-        f = np.empty(3)
-        f[0] = -prm[_MU] * fn * vrx / slip
-        f[1] = -prm[_MU] * fn * vry / slip
-        f[2] = -fn
-        force += f
-        torque_b += _cross(foot_b, r.T @ f)
-    return force, torque_b
+        fx = -prm[_MU] * fn * vrx / slip
+        fy = -prm[_MU] * fn * vry / slip
+        fz = -fn
+        out[0] += fx
+        out[1] += fy
+        out[2] += fz
+        # Torque r_foot x (R^T f) in the body frame.
+        bx = r00 * fx + r10 * fy + r20 * fz
+        by = r01 * fx + r11 * fy + r21 * fz
+        bz = r02 * fx + r12 * fy + r22 * fz
+        out[3] += fy_b * bz - fz_b * by
+        out[4] += fz_b * bx - fx_b * bz
+        out[5] += fx_b * by - fy_b * bx
+
+
+def contact_wrench(x, prm, plat):
+    """Total contact force (NED) and torque (body) from the four feet."""
+    out = np.zeros(6)
+    _contact(np.asarray(x, float), prm, np.asarray(plat, float), out)
+    return out[:3], out[3:]
 
 
 @njit(cache=True)
-def derivative(x, w_cmd, prm, plat):
-    """``dx/dt`` of the state for rotor commands ``w_cmd`` and platform row ``plat``."""
-    dx = np.empty(N_STATE)
-    q = x[6:10]
-    omega = x[10:13]
-    rot = x[13:17]
-    r = _rot(q)
-    w2 = rot * rot
-    thrust = prm[_B] * (w2[0] + w2[1] + w2[2] + w2[3])  # (2.25)
-    fc, tc = contact_wrench(x, prm, plat)
-    dx[0:3] = x[3:6]  # (2.20)
-    for k in range(3):  # (2.21), thrust along -body z
-        dx[3 + k] = (-thrust * r[k, 2] - prm[_DRAG] * x[3 + k] + fc[k]) / prm[_M]
-    dx[5] += prm[_G]
+def _derivative(x, w_cmd, prm, plat, dx, wrench):
+    """Fill ``dx`` with ``dx/dt`` for rotor commands ``w_cmd`` and platform row ``plat``."""
+    _contact(x, prm, plat, wrench)
+    w, a, b, c = x[6], x[7], x[8], x[9]
+    ox, oy, oz = x[10], x[11], x[12]
+    w1, w2, w3, w4 = x[13], x[14], x[15], x[16]
+    s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+    thrust = prm[_B] * (s1 + s2 + s3 + s4)  # (2.25)
+    # Third column of R: the body z axis in NED; thrust acts along -R e3 (2.21).
+    r02 = 2.0 * (a * c + w * b)
+    r12 = 2.0 * (b * c - w * a)
+    r22 = 1.0 - 2.0 * (a * a + b * b)
+    m, drag = prm[_M], prm[_DRAG]
+    dx[0], dx[1], dx[2] = x[3], x[4], x[5]  # (2.20)
+    dx[3] = (-thrust * r02 - drag * x[3] + wrench[0]) / m
+    dx[4] = (-thrust * r12 - drag * x[4] + wrench[1]) / m
+    dx[5] = (-thrust * r22 - drag * x[5] + wrench[2]) / m + prm[_G]
     # (2.28): q' = 1/2 q (x) (0, Omega)
-    w, a, b, c = q[0], q[1], q[2], q[3]
-    dx[6] = 0.5 * (-a * omega[0] - b * omega[1] - c * omega[2])
-    dx[7] = 0.5 * (w * omega[0] + b * omega[2] - c * omega[1])
-    dx[8] = 0.5 * (w * omega[1] - a * omega[2] + c * omega[0])
-    dx[9] = 0.5 * (w * omega[2] + a * omega[1] - b * omega[0])
+    dx[6] = 0.5 * (-a * ox - b * oy - c * oz)
+    dx[7] = 0.5 * (w * ox + b * oz - c * oy)
+    dx[8] = 0.5 * (w * oy - a * oz + c * ox)
+    dx[9] = 0.5 * (w * oz + a * oy - b * ox)
     # Rotors: first-order response to the ESC command.
-    for i in range(4):
-        dx[13 + i] = (w_cmd[i] - rot[i]) / prm[_TAUM]
+    taum = prm[_TAUM]
+    dx[13] = (w_cmd[0] - w1) / taum
+    dx[14] = (w_cmd[1] - w2) / taum
+    dx[15] = (w_cmd[2] - w3) / taum
+    dx[16] = (w_cmd[3] - w4) / taum
     db = prm[_D] * prm[_B]
-    tau = np.empty(3)
-    tau[0] = db * (w2[1] - w2[3])  # (4.12)
-    tau[1] = db * (w2[0] - w2[2])
-    tau[2] = prm[_KAPPA] * (w2[0] - w2[1] + w2[2] - w2[3])
+    tau_x = db * (s2 - s4)  # (4.12)
+    tau_y = db * (s1 - s3)
+    tau_z = prm[_KAPPA] * (s1 - s2 + s3 - s4)
     # Rotor angular momentum along body z and its rate (spin signs -,+,-,+).
-    hz = prm[_IR] * (-rot[0] + rot[1] - rot[2] + rot[3])
+    hz = prm[_IR] * (-w1 + w2 - w3 + w4)
     hz_dot = prm[_IR] * (-dx[13] + dx[14] - dx[15] + dx[16])
     ixx, iyy, izz = prm[_IXX], prm[_IYY], prm[_IZZ]
-    lx, ly, lz = ixx * omega[0], iyy * omega[1], izz * omega[2] + hz
-    gyro_x = omega[1] * lz - omega[2] * ly  # Omega x (I Omega + h)
-    gyro_y = omega[2] * lx - omega[0] * lz
-    gyro_z = omega[0] * ly - omega[1] * lx
-    dx[10] = (tau[0] + tc[0] - gyro_x) / ixx
-    dx[11] = (tau[1] + tc[1] - gyro_y) / iyy
-    dx[12] = (tau[2] + tc[2] - gyro_z - hz_dot) / izz
+    lx, ly, lz = ixx * ox, iyy * oy, izz * oz + hz
+    # Euler: I Omega' = tau - Omega x (I Omega + h) - h'  (2.23, 2.26)
+    dx[10] = (tau_x + wrench[3] - (oy * lz - oz * ly)) / ixx
+    dx[11] = (tau_y + wrench[4] - (oz * lx - ox * lz)) / iyy
+    dx[12] = (tau_z + wrench[5] - (ox * ly - oy * lx) - hz_dot) / izz
+
+
+def derivative(x, w_cmd, prm, plat):
+    """``dx/dt`` as a new array (for tests and analysis)."""
+    dx = np.empty(N_STATE)
+    _derivative(np.asarray(x, float), np.asarray(w_cmd, float), prm, np.asarray(plat, float),
+                dx, np.empty(6))
     return dx
-
-
-@njit(cache=True)
-def _renorm(x):
-    n = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
-    x[6:10] /= n
 
 
 @njit(cache=True)
@@ -209,18 +217,29 @@ def simulate_tick(x, w_cmd, prm, plat_rows, n_steps, h, out_states, out_accel):
     ``out_states[k]`` and the NED acceleration at that state to
     ``out_accel[k]`` (for the accelerometer's specific force).
     """
+    n = x.shape[0]
     x = x.copy()
+    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    tmp = np.empty(n)
+    wrench = np.empty(6)
     for k in range(n_steps):
-        p0 = plat_rows[2 * k]
-        pm = plat_rows[2 * k + 1]
-        p1 = plat_rows[2 * k + 2]
-        k1 = derivative(x, w_cmd, prm, p0)
-        k2 = derivative(x + 0.5 * h * k1, w_cmd, prm, pm)
-        k3 = derivative(x + 0.5 * h * k2, w_cmd, prm, pm)
-        k4 = derivative(x + h * k3, w_cmd, prm, p1)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        _renorm(x)
+        p0, pm, p1 = plat_rows[2 * k], plat_rows[2 * k + 1], plat_rows[2 * k + 2]
+        _derivative(x, w_cmd, prm, p0, k1, wrench)
+        for i in range(n):
+            tmp[i] = x[i] + 0.5 * h * k1[i]
+        _derivative(tmp, w_cmd, prm, pm, k2, wrench)
+        for i in range(n):
+            tmp[i] = x[i] + 0.5 * h * k2[i]
+        _derivative(tmp, w_cmd, prm, pm, k3, wrench)
+        for i in range(n):
+            tmp[i] = x[i] + h * k3[i]
+        _derivative(tmp, w_cmd, prm, p1, k4, wrench)
+        for i in range(n):
+            x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        qn = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        for i in range(6, 10):
+            x[i] /= qn
         out_states[k] = x
-        out_accel[k] = derivative(x, w_cmd, prm, p1)[3:6]
+        _derivative(x, w_cmd, prm, p1, k1, wrench)
+        out_accel[k, 0], out_accel[k, 1], out_accel[k, 2] = k1[3], k1[4], k1[5]
     return x
-

@@ -61,6 +61,12 @@ class Platform:
             self._phase = np.zeros(1)
         else:
             self._amp = self._omega = self._phase = np.zeros(0)
+        self._static_row = None
+        if p.motion == "static":
+            row = np.zeros(N_PLAT)
+            row[PLAT_Z], row[PLAT_HALF] = -p.base_height_m, p.half_size_m
+            row[PLAT_X], row[PLAT_Y] = p.centre_ned_m
+            self._static_row = row
 
     def height_m(self, t_s):
         """Deck top above the floor, metres."""
@@ -92,14 +98,24 @@ class Platform:
     def rows(self, t_s) -> np.ndarray:
         """The kernel's platform rows (see dynamics.PLAT_*) at times ``t_s``."""
         t = np.asarray(t_s, dtype=float)
+        if self._static_row is not None:  # the common case: nothing moves
+            return np.broadcast_to(self._static_row, (t.size, N_PLAT))
         out = np.empty((t.size, N_PLAT))
-        out[:, PLAT_Z] = -self.height_m(t)
-        vel = self.velocity_ned_m_s(t)
-        out[:, PLAT_VZ] = vel[:, 2]
-        c = self.centre_ned_m(t)
-        out[:, PLAT_X], out[:, PLAT_Y] = c[:, 0], c[:, 1]
-        out[:, PLAT_VX], out[:, PLAT_VY] = vel[:, 0], vel[:, 1]
-        out[:, PLAT_HALF] = self.params.half_size_m
+        p = self.params
+        if self._amp.size:
+            arg = np.multiply.outer(t, self._omega) + self._phase
+            out[:, PLAT_Z] = -(p.base_height_m + np.sin(arg) @ self._amp)
+            out[:, PLAT_VZ] = -(np.cos(arg) @ (self._amp * self._omega))
+        else:
+            out[:, PLAT_Z] = -p.base_height_m
+            out[:, PLAT_VZ] = 0.0
+        out[:, PLAT_X], out[:, PLAT_Y] = p.centre_ned_m
+        out[:, PLAT_VX] = out[:, PLAT_VY] = 0.0
+        if p.motion == "horizontal":
+            out[:, PLAT_X] += t * p.velocity_ned_m_s[0]
+            out[:, PLAT_Y] += t * p.velocity_ned_m_s[1]
+            out[:, PLAT_VX], out[:, PLAT_VY] = p.velocity_ned_m_s
+        out[:, PLAT_HALF] = p.half_size_m
         return out
 
     def is_static(self) -> bool:

@@ -11,12 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightmath._jit import njit
 from flightmath.params import spec
 from flightmath.quaternion import from_euler
 from flightmath.vehicle import Vehicle, omega_from_pwm
 from firmware_sim import hal
 
-from .dynamics import PhysicsParams, initial_state, param_vector, simulate_tick
+from .dynamics import (PLAT_HALF, PLAT_X, PLAT_Y, PLAT_Z, PhysicsParams, initial_state,
+                       param_vector, simulate_tick)
 from .platform import Platform, PlatformParams
 from .sensors import Imu, Magnetometer, RcReceiver, Sonar
 from .sensors.config import SensorsConfig
@@ -42,19 +44,39 @@ class WorldParams:
                                                   doc="the Earth's field where it flies (thesis 3.2.2)")
 
 
-def range_down(position, q_rows, plat_rows) -> np.ndarray:
-    """Distance along body +z from each position to the platform top or floor."""
-    x, y, z = q_rows[:, 1], q_rows[:, 2], q_rows[:, 3]
-    w = q_rows[:, 0]
-    d = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
-    dz = np.maximum(d[:, 2], 1e-3)
-    t_floor = -position[:, 2] / dz
-    t_plat = (plat_rows[:, 0] - position[:, 2]) / dz
-    hit = position + t_plat[:, None] * d
-    inside = ((np.abs(hit[:, 0] - plat_rows[:, 2]) <= plat_rows[:, 6])
-              & (np.abs(hit[:, 1] - plat_rows[:, 3]) <= plat_rows[:, 6]) & (t_plat > 0))
-    out = np.where(inside, t_plat, t_floor)
-    return np.where(d[:, 2] > 0.05, np.maximum(out, 0.0), 1e3)  # looking sideways: no echo
+@njit(cache=True)
+def truth_extras(states, accel, plat_end, g, sf_body, rng):
+    """Specific force in the body frame and the range along body +z, per state.
+
+    ``a_B = R^T (a - g e3)`` is what an ideal accelerometer reads; the range
+    is to the platform top if the ray along body z hits it, else the floor.
+    """
+    for k in range(states.shape[0]):
+        w, a, b, c = states[k, 6], states[k, 7], states[k, 8], states[k, 9]
+        r00 = 1.0 - 2.0 * (b * b + c * c)
+        r01 = 2.0 * (a * b - w * c)
+        r02 = 2.0 * (a * c + w * b)
+        r10 = 2.0 * (a * b + w * c)
+        r11 = 1.0 - 2.0 * (a * a + c * c)
+        r12 = 2.0 * (b * c - w * a)
+        r20 = 2.0 * (a * c - w * b)
+        r21 = 2.0 * (b * c + w * a)
+        r22 = 1.0 - 2.0 * (a * a + b * b)
+        fx, fy, fz = accel[k, 0], accel[k, 1], accel[k, 2] - g
+        sf_body[k, 0] = r00 * fx + r10 * fy + r20 * fz
+        sf_body[k, 1] = r01 * fx + r11 * fy + r21 * fz
+        sf_body[k, 2] = r02 * fx + r12 * fy + r22 * fz
+        if r22 <= 0.05:  # looking sideways or up: no echo
+            rng[k] = 1e3
+            continue
+        px, py, pz = states[k, 0], states[k, 1], states[k, 2]
+        t_plat = (plat_end[k, PLAT_Z] - pz) / r22
+        hx, hy = px + t_plat * r02, py + t_plat * r12
+        if (t_plat > 0.0 and abs(hx - plat_end[k, PLAT_X]) <= plat_end[k, PLAT_HALF]
+                and abs(hy - plat_end[k, PLAT_Y]) <= plat_end[k, PLAT_HALF]):
+            rng[k] = t_plat
+        else:
+            rng[k] = max(-pz / r22, 0.0)
 
 
 class World:
@@ -78,6 +100,11 @@ class World:
         self._states = np.empty((self.n_steps, len(self.x)))
         self._accel = np.empty((self.n_steps, 3))
         self._offsets = np.arange(2 * self.n_steps + 1) * (0.5 * self.h)
+        self._step_times = np.arange(1, self.n_steps + 1) * self.h
+        self._sf = np.empty((self.n_steps, 3))
+        self._range = np.empty(self.n_steps)
+        # A PPM receiver delivers a frame every ~20 ms, not every tick.
+        self.rc_every = max(1, int(round(0.02 / tick_s)))
         self.truth: TruthBlock | None = None
 
     def _initial_state(self, init: InitialPose) -> np.ndarray:
@@ -106,30 +133,16 @@ class World:
                                self._states, self._accel)
         self.tick += 1
         st = self._states
-        q = st[:, 6:10]
-        end_rows = plat[2::2]
-        # Specific force a_B = R^T (a - g e3): what an ideal accelerometer reads.
-        f_ned = self._accel.copy()
-        f_ned[:, 2] -= self._prm[1]
-        f_body = np.einsum("nji,nj->ni", _rot_rows(q), f_ned)
-        times = t0 + np.arange(1, self.n_steps + 1) * self.h
-        self.truth = TruthBlock(times, st[:, 0:3].copy(), st[:, 3:6].copy(), q.copy(),
-                                st[:, 10:13].copy(), f_body, st[:, 13:17].copy(),
-                                range_down(st[:, 0:3], q, end_rows))
+        truth_extras(st, self._accel, plat[2::2], self._prm[1], self._sf, self._range)
+        times = t0 + self._step_times
+        self.truth = TruthBlock(times, st[:, 0:3].copy(), st[:, 3:6].copy(), st[:, 6:10].copy(),
+                                st[:, 10:13].copy(), self._sf.copy(), st[:, 13:17].copy(),
+                                self._range.copy())
         t_us = int(round(self.t_s * 1e6))
         return hal.SensorFrame(t_us=t_us, imu=self.imu.sample(self.truth),
                                mag=self.mag.sample(self.truth), sonar=self.sonar.sample(self.truth),
-                               rc=self.rc.frame(t_us, sticks))
+                               rc=self.rc.frame(t_us, sticks) if self.tick % self.rc_every == 0 else None)
 
     def platform_height_m(self) -> float:
         return float(self.platform.height_m(self.t_s))
 
-
-def _rot_rows(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices of many quaternions at once, shape (N, 3, 3)."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)

@@ -188,3 +188,20 @@ def test_off_platform_feet_land_on_the_floor(vehicle):
     x0 = initial_state(position_ned_m=(3.0, 0, -gear - 0.2))
     x, _, _ = run(x0, [0, 0, 0, 0], prm, 1.5, platform=plat)
     assert x[2] + gear == pytest.approx(0.0, abs=2e-3)   # floor, not deck height
+
+
+@pytest.mark.parametrize("motion", ["static", "sine", "sum_of_sines", "horizontal"])
+def test_platform_rows_agree_with_its_motion(motion):
+    """The kernel rows are the height, velocity and centre the platform reports,
+    and the climb rate is the time derivative of the height (central difference)."""
+    plat = Platform(PlatformParams(motion=motion, base_height_m=0.5, seed=3))
+    t = np.linspace(0.0, 7.0, 41)
+    rows = plat.rows(t)
+    np.testing.assert_allclose(-rows[:, 0], plat.height_m(t), atol=1e-12)
+    np.testing.assert_allclose(rows[:, 2:4], plat.centre_ned_m(t), atol=1e-12)
+    vel = plat.velocity_ned_m_s(t)
+    np.testing.assert_allclose(rows[:, [4, 5, 1]], vel, atol=1e-12)
+    h = 1e-5
+    fd = (plat.height_m(t + h) - plat.height_m(t - h)) / (2 * h)
+    np.testing.assert_allclose(plat.climb_rate_m_s(t), fd, atol=1e-8)
+    np.testing.assert_allclose(rows[:, 6], 0.6)

@@ -1,0 +1,72 @@
+"""``firmware-sim``: the APM emulator's command line.
+
+    firmware-sim demo [--seed N] [--realtime] [--hover-s S] [--json]
+        The emulator's own demo flight (no ground station): arm on the sticks,
+        take off in ALT_HOLD to about 1 m on the sonar, hover, LAND, disarm.
+    firmware-sim replay-imu --csv IN --out OUT.csv [--observer conditioned|standard]
+        Run an attitude observer over a logged IMU file.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from flightmath.params import ConfigError
+
+
+def _load_all(config_dir: Path | None):
+    from . import configs
+    d = config_dir or configs.DEFAULT_DIR
+    return (configs.load_vehicle(d / "vehicle.toml"), configs.load_firmware(d / "firmware.toml"),
+            configs.load_world(d / "world.toml"), configs.load_sensors(d / "sensors.toml"))
+
+
+def cmd_demo(args) -> int:
+    from .sitl import Sitl, demo_script, summarise
+    vehicle, firmware, world, sensors = _load_all(args.config_dir)
+    sitl = Sitl(vehicle, firmware, world, sensors, seed=args.seed, realtime=args.realtime)
+    result = sitl.run(demo_script(hover_s=args.hover_s))
+    summary = summarise(result, sitl.tick_s)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for msg in summary.pop("messages"):
+            print(f"firmware: {msg}")
+        for key, value in summary.items():
+            print(f"{key:>22}: {value}")
+    ok = summary["disarmed_at_end"] and summary["final_mode"] == "LAND"
+    return 0 if ok else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="firmware-sim", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="fly the emulator's own demo flight")
+    demo.add_argument("--seed", type=int, default=0, help="seed of every sensor's noise (default 0)")
+    demo.add_argument("--realtime", action="store_true", help="pace ticks to the wall clock")
+    demo.add_argument("--hover-s", type=float, default=10.0, help="hover duration (default 10 s)")
+    demo.add_argument("--json", action="store_true", help="print one JSON summary line")
+    demo.add_argument("--config-dir", type=Path, default=None,
+                      help="folder with vehicle/firmware/world/sensors.toml (default: configs/)")
+    demo.set_defaults(func=cmd_demo)
+    from . import replay
+    rep = sub.add_parser("replay-imu", help="run an attitude observer over an IMU CSV file")
+    replay.add_arguments(rep)
+    rep.set_defaults(func=replay.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"firmware-sim: config error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
