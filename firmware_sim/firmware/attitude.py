@@ -27,6 +27,6 @@ class AttitudeGains:
 
 def attitude_torque(q_desired, q_estimate, gyro_rad_s, bias_rad_s, gains: AttitudeGains) -> np.ndarray:
     """Body torque demand (N m) of (4.10)."""
-    rate = np.asarray(gyro_rad_s, dtype=float) - np.asarray(bias_rad_s, dtype=float)
     q_err = error_vector(np.asarray(q_desired, dtype=float), np.asarray(q_estimate, dtype=float))
-    return -np.asarray(gains.gamma_n_m_s) * rate - gains.alpha_n_m * q_err
+    g, b, gamma, alpha = gyro_rad_s, bias_rad_s, gains.gamma_n_m_s, gains.alpha_n_m
+    return np.array([-gamma[i] * (g[i] - b[i]) - alpha * q_err[i] for i in range(3)])

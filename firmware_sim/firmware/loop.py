@@ -103,12 +103,18 @@ class Firmware:
     def _read_sensors(self, frame: hal.SensorFrame) -> None:
         k = self.tick_count
         if frame.imu:
+            # The 100 Hz loop averages the 200 Hz samples it finds (as ArduCopter does).
+            gx = gy = gz = ax = ay = az = 0
+            saturated = False
+            for s in frame.imu:
+                g, a = s.gyro_lsb, s.accel_lsb
+                gx, gy, gz, ax, ay, az = gx + g[0], gy + g[1], gz + g[2], ax + a[0], ay + a[1], az + a[2]
+                saturated = saturated or max(max(g), max(a)) >= hal.INT16_MAX \
+                    or min(min(g), min(a)) <= hal.INT16_MIN
+            self._imu_saturated = saturated
             n = len(frame.imu)
-            g = [sum(s.gyro_lsb[i] for s in frame.imu) / n for i in range(3)]
-            a = [sum(s.accel_lsb[i] for s in frame.imu) / n for i in range(3)]
-            extreme = (hal.INT16_MIN, hal.INT16_MAX)
-            self._imu_saturated = any(v in extreme for s in frame.imu
-                                      for v in (*s.gyro_lsb, *s.accel_lsb))
+            g = (gx / n, gy / n, gz / n)
+            a = (ax / n, ay / n, az / n)
             gyro = hal.gyro_to_rad_s(g)
             if self._gyro_cal_n < self._gyro_cal_ticks:
                 self._gyro_cal_sum += gyro

@@ -67,6 +67,7 @@ class Platform:
             row[PLAT_Z], row[PLAT_HALF] = -p.base_height_m, p.half_size_m
             row[PLAT_X], row[PLAT_Y] = p.centre_ned_m
             self._static_row = row
+            self._static_rows = row[None, :]
 
     def height_m(self, t_s):
         """Deck top above the floor, metres."""
@@ -99,7 +100,10 @@ class Platform:
         """The kernel's platform rows (see dynamics.PLAT_*) at times ``t_s``."""
         t = np.asarray(t_s, dtype=float)
         if self._static_row is not None:  # the common case: nothing moves
-            return np.broadcast_to(self._static_row, (t.size, N_PLAT))
+            if self._static_rows.shape[0] != t.size:
+                self._static_rows = np.ascontiguousarray(
+                    np.broadcast_to(self._static_row, (t.size, N_PLAT)))
+            return self._static_rows
         out = np.empty((t.size, N_PLAT))
         p = self.params
         if self._amp.size:

@@ -97,12 +97,8 @@ class World:
         self.rc = RcReceiver(sensors.rc, gens[3])
         self.tick = 0
         self.x = self._initial_state(params.initial)
-        self._states = np.empty((self.n_steps, len(self.x)))
-        self._accel = np.empty((self.n_steps, 3))
         self._offsets = np.arange(2 * self.n_steps + 1) * (0.5 * self.h)
         self._step_times = np.arange(1, self.n_steps + 1) * self.h
-        self._sf = np.empty((self.n_steps, 3))
-        self._range = np.empty(self.n_steps)
         # A PPM receiver delivers a frame every ~20 ms, not every tick.
         self.rc_every = max(1, int(round(0.02 / tick_s)))
         self.truth: TruthBlock | None = None
@@ -129,15 +125,14 @@ class World:
         t0 = self.t_s
         w_cmd = omega_from_pwm(pwm_us, self.vehicle.rotors)  # (4.15)
         plat = self.platform.rows(t0 + self._offsets)
-        self.x = simulate_tick(self.x, w_cmd, self._prm, plat, self.n_steps, self.h,
-                               self._states, self._accel)
+        # Fresh arrays each tick: the truth block holds views into them, no copies.
+        st, accel = np.empty((self.n_steps, len(self.x))), np.empty((self.n_steps, 3))
+        sf, rng = np.empty((self.n_steps, 3)), np.empty(self.n_steps)
+        self.x = simulate_tick(self.x, w_cmd, self._prm, plat, self.n_steps, self.h, st, accel)
         self.tick += 1
-        st = self._states
-        truth_extras(st, self._accel, plat[2::2], self._prm[1], self._sf, self._range)
-        times = t0 + self._step_times
-        self.truth = TruthBlock(times, st[:, 0:3].copy(), st[:, 3:6].copy(), st[:, 6:10].copy(),
-                                st[:, 10:13].copy(), self._sf.copy(), st[:, 13:17].copy(),
-                                self._range.copy())
+        truth_extras(st, accel, plat[2::2], self._prm[1], sf, rng)
+        self.truth = TruthBlock(t0 + self._step_times, st[:, 0:3], st[:, 3:6], st[:, 6:10],
+                                st[:, 10:13], sf, st[:, 13:17], rng)
         t_us = int(round(self.t_s * 1e6))
         return hal.SensorFrame(t_us=t_us, imu=self.imu.sample(self.truth),
                                mag=self.mag.sample(self.truth), sonar=self.sonar.sample(self.truth),

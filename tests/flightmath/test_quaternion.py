@@ -58,7 +58,8 @@ def test_euler_matches_scipy_zyx(roll, pitch, yaw):
     q = Q.from_euler(roll, pitch, yaw)
     ref = Rotation.from_euler("ZYX", [yaw, pitch, roll])
     np.testing.assert_allclose(Q.to_matrix(q), ref.as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(Q.to_euler(q), [roll, pitch, yaw], atol=1e-9)
+    diff = np.asarray(Q.to_euler(q)) - [roll, pitch, yaw]
+    np.testing.assert_allclose(np.angle(np.exp(1j * diff)), 0.0, atol=1e-9)  # modulo 2 pi
 
 
 def test_thesis_simulation_1_initial_quaternion():

@@ -16,6 +16,8 @@ Channels not given read their minimum, i.e. a switch in its first position.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from firmware_sim.hal import RC_CHANNELS, RcFrame
@@ -38,6 +40,9 @@ class RcReceiver:
         self._max = np.asarray(params.max_us, dtype=float)
         self._lower = np.full(RC_CHANNELS, -1.0)
         self._lower[THROTTLE] = 0.0
+        self._min_l, self._centre_l, self._max_l = (list(map(float, v)) for v in
+                                                    (self._min, self._centre, self._max))
+        self._lower_l = self._lower.tolist()
         self._jitter = np.zeros((0, RC_CHANNELS), dtype=np.int64)
         self._jitter_pos = 0
 
@@ -49,16 +54,18 @@ class RcReceiver:
         if np.isnan(s).any():
             bad = ", ".join(_NAMES[i] for i in np.flatnonzero(np.isnan(s)))
             raise ValueError(f"RC sticks: NaN in {bad} (input {list(s)!r})")
-        full = self._lower.copy()
-        full[:s.size] = s
-        full = np.clip(full, self._lower, 1.0)
-        us = np.where(full >= 0.0,
-                      self._centre + full * (self._max - self._centre),
-                      self._centre + full * (self._centre - self._min))
-        thr = full[THROTTLE]
-        us[THROTTLE] = self._min[THROTTLE] + thr * (self._max[THROTTLE] - self._min[THROTTLE])
-        out = np.floor(us + 0.5).astype(np.int64) + self._take_jitter()
-        return RcFrame(int(t_us), tuple(out.tolist()))
+        # Eight channels: plain floats are cheaper than numpy at this size.
+        jitter = self._take_jitter()
+        out = []
+        for i in range(RC_CHANNELS):
+            lo, mid, hi = self._min_l[i], self._centre_l[i], self._max_l[i]
+            x = min(max(float(s[i]) if i < s.size else self._lower_l[i], self._lower_l[i]), 1.0)
+            if i == THROTTLE:
+                us = lo + x * (hi - lo)
+            else:
+                us = mid + x * (hi - mid) if x >= 0.0 else mid + x * (mid - lo)
+            out.append(math.floor(us + 0.5) + int(jitter[i]))
+        return RcFrame(int(t_us), tuple(out))
 
     def _take_jitter(self) -> np.ndarray:
         j = self.params.jitter_us

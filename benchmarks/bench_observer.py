@@ -1,0 +1,78 @@
+"""Cost of one attitude-observer update, against two references run here.
+
+References, measured in the same run on the same samples:
+* imufusion's ``Ahrs.update`` (x-io's Fusion, a C filter behind a Python call),
+* ahrs's ``Mahony.updateMARG`` (pure numpy, the Python filter people reach for).
+
+Both ours are called through the firmware's own interface
+(``Observer.step(state, gyro, accel, mag, dt) -> state``), i.e. including the
+Python call and the state object, as the firmware pays it.  The issue's bar is
+<= 10 us per update.  Prints one JSON line; ratios < 1 mean ours is cheaper.
+"""
+import json
+import time
+
+import numpy as np
+
+
+def _best_per_call(fn, n, repeats=5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn(n)
+        best = min(best, (time.perf_counter() - start) / n)
+    return best
+
+
+def main(n: int = 20000) -> None:
+    import imufusion
+    from ahrs.filters import Mahony
+
+    from firmware_sim.firmware.observer import Observer, ObserverParams, ObserverState
+
+    rng = np.random.default_rng(0)
+    gyro = rng.normal(0, 0.1, (n, 3))
+    accel = np.array([0, 0, -9.81]) + rng.normal(0, 0.3, (n, 3))
+    mag = np.array([0.1555, -0.0104, 0.546]) + rng.normal(0, 0.003, (n, 3))
+    dt = 0.01
+    results = {}
+    for kind in ("conditioned", "standard"):
+        obs = Observer(ObserverParams(kind=kind), (0.1555, -0.01036, 0.54601))
+
+        def ours(m, obs=obs):
+            s = ObserverState()
+            for k in range(m):
+                s = obs.step(s, gyro[k], accel[k], mag[k], dt)
+        ours(100)  # compile
+        results[kind] = _best_per_call(ours, n)
+
+    fusion = imufusion.Ahrs()
+    g_deg, a_g, m_ut = np.degrees(gyro), accel / -9.81, mag * 100.0
+
+    def ref_fusion(m):
+        for k in range(m):
+            fusion.update(g_deg[k], a_g[k], m_ut[k])
+    t_fusion = _best_per_call(ref_fusion, n)
+
+    mahony = Mahony(frequency=100.0)
+
+    def ref_mahony(m):
+        q = np.array([1.0, 0, 0, 0])
+        for k in range(m):
+            q = mahony.updateMARG(q, gyro[k], -accel[k], mag[k])
+    t_mahony = _best_per_call(ref_mahony, min(n, 5000))
+
+    print(json.dumps({
+        "benchmark": "observer_update",
+        "conditioned_us": round(results["conditioned"] * 1e6, 2),
+        "standard_us": round(results["standard"] * 1e6, 2),
+        "imufusion_c_us": round(t_fusion * 1e6, 2),
+        "ahrs_mahony_us": round(t_mahony * 1e6, 2),
+        "conditioned_vs_imufusion": round(results["conditioned"] / t_fusion, 2),
+        "conditioned_vs_ahrs_mahony": round(results["conditioned"] / t_mahony, 3),
+        "standard_vs_ahrs_mahony": round(results["standard"] / t_mahony, 3),
+    }))
+
+
+if __name__ == "__main__":
+    main()
