@@ -52,6 +52,8 @@ class FirmwareStatus:
     pwm_us: tuple[int, int, int, int] = (0, 0, 0, 0)
     mixer_saturated: bool = False
     health: Health = Health(False, False, False, False)
+    mag_reads: int = 0            # sub-rate task runs that found a new sample
+    sonar_reads: int = 0
     last_message: str = ""
     messages: list[str] = field(default_factory=list)
 
@@ -139,12 +141,14 @@ class Firmware:
             if not self._mag_overflow:
                 self._mag = self._mag_K_inv @ (hal.mag_to_gauss(mag.mag_lsb) - self._mag_b)  # (3.2)
                 self._last["mag"] = k
+                self.status.mag_reads += 1
         self._sonar_new = None
         if k % self.sonar_every == 0 and self._sonar_reg is not None:
             sonar, self._sonar_reg = self._sonar_reg, None
             self._sonar_new = sonar.range_in * hal.INCH_M
             self._sonar_dt = (k - self._last["sonar"]) * self.dt
             self._last["sonar"] = k
+            self.status.sonar_reads += 1
 
     def _health(self) -> Health:
         k, hz = self.tick_count, self.params.loop_rate_hz

@@ -17,7 +17,7 @@ from flightmath.quaternion import from_euler
 from flightmath.vehicle import Vehicle, omega_from_pwm
 from firmware_sim import hal
 
-from .dynamics import (PLAT_HALF, PLAT_X, PLAT_Y, PLAT_Z, PhysicsParams, initial_state,
+from .dynamics import (PLAT_HALF, PLAT_X, PLAT_Y, PLAT_Z, PhysicsParams, contact_wrench, initial_state,
                        param_vector, simulate_tick)
 from .platform import Platform, PlatformParams
 from .sensors import Imu, Magnetometer, RcReceiver, Sonar
@@ -137,6 +137,12 @@ class World:
         return hal.SensorFrame(t_us=t_us, imu=self.imu.sample(self.truth),
                                mag=self.mag.sample(self.truth), sonar=self.sonar.sample(self.truth),
                                rc=self.rc.frame(t_us, sticks) if self.tick % self.rc_every == 0 else None)
+
+    def contact_force_n(self) -> float:
+        """Upward force the surface exerts on the gear now: > 0 means touching down."""
+        row = self.platform.rows(np.array([self.t_s]))[0]
+        force, _ = contact_wrench(self.x, self._prm, row)
+        return float(-force[2])
 
     def platform_height_m(self) -> float:
         return float(self.platform.height_m(self.t_s))

@@ -112,3 +112,47 @@ def test_stick_arm_and_disarm_and_mode_switch(cfg):
     sitl.run([Segment(5.0, PilotInput(yaw=-1.0, mode_switch=-1.0))])
     assert not sitl.firmware.armed
     assert res.records  # the run produced a log
+
+
+def test_sub_rates_come_from_the_tick_counter(cfg):
+    vehicle, fw, world, sensors = cfg
+    sitl = Sitl(vehicle, fw, world, sensors, seed=4)
+    for _ in range(1000):
+        sitl.step(PilotInput(mode_switch=-1.0))
+    st = sitl.firmware.status
+    # 10 s: the 50 Hz magnetometer task runs on every 2nd tick, the 20 Hz sonar
+    # task on every 5th, and each finds a fresh sample from its chip.
+    assert st.mag_reads == pytest.approx(500, abs=1)
+    assert st.sonar_reads == pytest.approx(200, abs=1)
+
+
+def test_firmware_sees_the_calibrated_field(cfg):
+    """Raw HMC5883L counts, distorted by Table 3.3, come out as R^T m_I after (3.2)."""
+    from flightmath import quaternion as Q
+    vehicle, fw, world, sensors = cfg
+    sitl = Sitl(vehicle, fw, world, sensors, seed=4)
+    for _ in range(200):
+        sitl.step(PilotInput(mode_switch=-1.0))
+    truth = Q.rotate_inv(sitl.world.truth.q[-1], np.array(world.mag_field_ned_gauss))
+    np.testing.assert_allclose(sitl.firmware.status.mag_gauss, truth, atol=0.01)
+
+
+def test_touchdown_is_detectable_from_the_world(cfg):
+    vehicle, fw, world, sensors = cfg
+    sitl = Sitl(vehicle, fw, world, sensors, seed=4)
+    sitl.step(PilotInput())
+    assert sitl.world.contact_force_n() == pytest.approx(vehicle.mass_kg * 9.81, rel=0.05)
+    res = sitl.run(demo_script(hover_s=1.0)[:5])
+    assert sitl.world.contact_force_n() == 0.0 and res.records[-1].height_above_surface_m > 0.3
+
+
+def test_realtime_run_keeps_pace_without_overruns(cfg):
+    import time
+    vehicle, fw, world, sensors = cfg
+    Sitl(vehicle, fw, world, sensors, seed=4).run([Segment(0.2, PilotInput())])  # compile
+    sitl = Sitl(vehicle, fw, world, sensors, seed=4, realtime=True)
+    start = time.monotonic()
+    res = sitl.run([Segment(1.5, PilotInput(mode_switch=0.0))])
+    wall = time.monotonic() - start
+    assert 1.45 <= wall <= 1.8
+    assert res.overruns <= 3   # a shared 2-core machine may steal a tick or two
