@@ -12,14 +12,7 @@ from firmware_sim import configs
 from firmware_sim.sitl import PilotInput, Sitl, demo_script
 
 
-def main(seconds: float = 30.0) -> None:
-    vehicle, fw, world, sensors = (configs.load_vehicle(), configs.load_firmware(),
-                                   configs.load_world(), configs.load_sensors())
-    Sitl(vehicle, fw, world, sensors, seed=1).run(demo_script(hover_s=1.0))  # compile + warm up
-    sitl = Sitl(vehicle, fw, world, sensors, seed=2)
-    sitl.run(demo_script(hover_s=1.0)[:5])   # arm and climb: measure in hover, armed, busy
-    pilot = PilotInput(throttle=0.5, mode_switch=0.0)
-    n = int(seconds / sitl.tick_s)
+def _measure(sitl, pilot, n):
     t_world = t_fw = 0.0
     pwm = sitl.pwm
     start = time.perf_counter()
@@ -30,15 +23,31 @@ def main(seconds: float = 30.0) -> None:
         pwm = sitl.firmware.tick(frame)
         t_fw += time.perf_counter() - b
         t_world += b - a
-    wall = time.perf_counter() - start
+    sitl.pwm = pwm
+    return time.perf_counter() - start, t_world, t_fw
+
+
+def main(seconds: float = 10.0, repeats: int = 5) -> None:
+    vehicle, fw, world, sensors = (configs.load_vehicle(), configs.load_firmware(),
+                                   configs.load_world(), configs.load_sensors())
+    Sitl(vehicle, fw, world, sensors, seed=1).run(demo_script(hover_s=1.0))  # compile + warm up
+    sitl = Sitl(vehicle, fw, world, sensors, seed=2)
+    sitl.run(demo_script(hover_s=1.0)[:5])   # arm and climb: measure in hover, armed, busy
+    pilot = PilotInput(throttle=0.5, mode_switch=0.0)
+    n = int(seconds / sitl.tick_s)
+    # The machine is shared: report the best of several runs (least disturbed)
+    # and the median, each against real time.
+    runs = sorted((_measure(sitl, pilot, n) for _ in range(repeats)), key=lambda r: r[0])
+    best, median = runs[0], runs[len(runs) // 2]
     print(json.dumps({
         "benchmark": "sitl_lockstep_step",
-        "sim_seconds": seconds,
-        "wall_seconds": round(wall, 3),
-        "realtime_factor": round(seconds / wall, 1),
-        "tick_us": round(wall / n * 1e6, 1),
-        "world_us_per_tick": round(t_world / n * 1e6, 1),
-        "firmware_us_per_tick": round(t_fw / n * 1e6, 1),
+        "sim_seconds_per_run": seconds,
+        "runs": repeats,
+        "realtime_factor_best": round(seconds / best[0], 1),
+        "realtime_factor_median": round(seconds / median[0], 1),
+        "tick_us_best": round(best[0] / n * 1e6, 1),
+        "world_us_per_tick_best": round(best[1] / n * 1e6, 1),
+        "firmware_us_per_tick_best": round(best[2] / n * 1e6, 1),
         "armed_at_end": sitl.firmware.armed,
     }))
 

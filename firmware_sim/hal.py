@@ -11,6 +11,8 @@ the board as already aligned).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import math
 from dataclasses import dataclass, field
 
@@ -36,28 +38,24 @@ INCH_M = 0.0254
 RC_CHANNELS = 8
 
 
-@dataclass(frozen=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One MPU6000 sample (after its internal DLPF), raw int16 counts."""
     t_us: int
     gyro_lsb: tuple[int, int, int]
     accel_lsb: tuple[int, int, int]
 
 
-@dataclass(frozen=True)
-class MagSample:
+class MagSample(NamedTuple):
     t_us: int
     mag_lsb: tuple[int, int, int]
 
 
-@dataclass(frozen=True)
-class SonarSample:
+class SonarSample(NamedTuple):
     t_us: int
     range_in: int
 
 
-@dataclass(frozen=True)
-class RcFrame:
+class RcFrame(NamedTuple):
     """PPM receiver: channel pulse widths in microseconds (1: roll, 2: pitch,
     3: throttle, 4: yaw, 5: mode switch, as ArduCopter maps them)."""
     t_us: int

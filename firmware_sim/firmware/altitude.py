@@ -18,6 +18,8 @@ k3 = 1/tc^3``: a triple pole at ``-1/tc``).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,8 +43,7 @@ class AltitudeParams:
     sonar_timeout_s: float = spec(0.3, gt=0.0, le=5.0, unit="s")
 
 
-@dataclass(frozen=True)
-class HeightEstimate:
+class HeightEstimate(NamedTuple):
     height_m: float = 0.0
     climb_rate_m_s: float = 0.0
     accel_bias_m_s2: float = 0.0
@@ -75,8 +76,7 @@ def correct_height(est: HeightEstimate, measured_height_m: float, dt: float,
                           est.accel_bias_m_s2 - dt * (1.0 / tc ** 3) * e, True)
 
 
-@dataclass(frozen=True)
-class AltitudeHoldState:
+class AltitudeHoldState(NamedTuple):
     integral_m_s2: float = 0.0
 
 

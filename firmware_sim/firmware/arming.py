@@ -1,6 +1,8 @@
 """Pre-arm checks; each failure carries the reason a pilot would be told."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import math
 from dataclasses import dataclass
 
@@ -15,8 +17,7 @@ class ArmingParams:
                                doc="throttle low + yaw full right (left) this long arms (disarms)")
 
 
-@dataclass(frozen=True)
-class Health:
+class Health(NamedTuple):
     """What the firmware knows about its inputs at this tick."""
     imu_ok: bool
     mag_ok: bool

@@ -111,8 +111,9 @@ class Firmware:
             for s in frame.imu:
                 g, a = s.gyro_lsb, s.accel_lsb
                 gx, gy, gz, ax, ay, az = gx + g[0], gy + g[1], gz + g[2], ax + a[0], ay + a[1], az + a[2]
-                saturated = saturated or max(max(g), max(a)) >= hal.INT16_MAX \
-                    or min(min(g), min(a)) <= hal.INT16_MIN
+                # A reading pinned at an int16 limit is a saturated axis.
+                saturated = (saturated or hal.INT16_MAX in g or hal.INT16_MIN in g
+                             or hal.INT16_MAX in a or hal.INT16_MIN in a)
             self._imu_saturated = saturated
             n = len(frame.imu)
             g = (gx / n, gy / n, gz / n)

@@ -18,7 +18,8 @@ this order, so that the vehicle stays upright first:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
+
 
 import math
 
@@ -29,8 +30,7 @@ from flightmath._jit import njit
 from flightmath.vehicle import Vehicle, mixer_matrix, pwm_from_omega
 
 
-@dataclass(frozen=True)
-class MixResult:
+class MixResult(NamedTuple):
     omega_sq: np.ndarray        # (4,) rad^2/s^2, inside [0, w_max^2]
     rp_scale: float             # 1.0 when roll/pitch were not cut
     yaw_scale: float            # 1.0 when yaw was not cut

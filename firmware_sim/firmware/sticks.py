@@ -12,6 +12,8 @@ ArduCopter's default) gives nose-down pitch.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import math
 from dataclasses import dataclass
 
@@ -42,8 +44,7 @@ class StabilizeParams:
     max_yaw_rate_deg_s: float = spec(90.0, gt=0.0, le=360.0, unit="deg/s")
 
 
-@dataclass(frozen=True)
-class Sticks:
+class Sticks(NamedTuple):
     roll: float = 0.0      # [-1, 1], right positive
     pitch: float = 0.0     # [-1, 1], nose up positive
     throttle: float = 0.0  # [0, 1]
