@@ -18,10 +18,8 @@ this order, so that the vehicle stays upright first:
 """
 from __future__ import annotations
 
-from typing import NamedTuple
-
-
 import math
+from typing import NamedTuple
 
 import numpy as np
 

@@ -1,0 +1,85 @@
+"""MAVLink 2 codec for both ends of the radio link (no I/O here).
+
+pymavlink's generated ``MAVLink`` class, ardupilotmega dialect, imported
+directly (never chosen by environment variables), driven with bytes in and
+bytes out: ``codec.parse_buffer(data)`` and ``msg.pack(codec)``.
+
+Signing.  pymavlink 2.4.50's ``check_signature`` records a stream's
+timestamp *before* it verifies the signature, so one forged packet carrying a
+far-future timestamp makes every later genuine packet look like a replay and
+locks the real sender out.  The MAVLink spec (signing, "timestamp") says a
+packet's timestamp may only advance the stream after its signature checked.
+:class:`SigningCodec` verifies first, then applies the replay rule, then
+advances; tests/flightmath/test_mavlink_codec.py shows both the defect in the
+base class and its absence here.
+"""
+from __future__ import annotations
+
+import hashlib
+import hmac
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+MAVLink = mavlink.MAVLink
+MAVError = mavlink.MAVError
+
+# Signing timestamps count 10 us units from 2015-01-01T00:00:00Z.
+SIGNING_EPOCH_UNIX_S = 1420070400
+# Messages that a signed link still accepts unsigned: the radio's own status
+# (an XBee or SiK radio injects it and cannot sign), as ArduPilot allows.
+DEFAULT_UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+def signing_timestamp(unix_time_s: float) -> int:
+    return int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte secret MAVProxy's ``signing setup PASSPHRASE`` derives."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+class SigningCodec(MAVLink):
+    """pymavlink's codec with signature verification in the spec's order."""
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's names)
+        signing = self.signing
+        h = hashlib.sha256()
+        h.update(signing.secret_key)
+        h.update(msgbuf[:-6])
+        if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
+            return False  # a forged packet must not touch any timestamp
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # replayed or reordered
+        elif timestamp + 6_000_000 < signing.timestamp:
+            return False  # a "new" stream more than a minute in the past
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
+def make_codec(system_id: int, component_id: int, key: bytes | None = None, *,
+               link_id: int = 0, initial_timestamp: int = 0,
+               unsigned_ok: frozenset[int] = DEFAULT_UNSIGNED_OK) -> SigningCodec:
+    """A codec with robust parsing (bad bytes become BAD_DATA, never exceptions).
+
+    With ``key`` set, every outgoing packet is signed and an incoming packet
+    is accepted only if correctly signed with a fresh timestamp, except the
+    message ids in ``unsigned_ok``.
+    """
+    codec = SigningCodec(None, srcSystem=system_id, srcComponent=component_id)
+    codec.robust_parsing = True
+    if key is not None:
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, got {len(key)}")
+        codec.signing.secret_key = bytes(key)
+        codec.signing.sign_outgoing = True
+        codec.signing.link_id = link_id
+        codec.signing.timestamp = initial_timestamp
+        codec.signing.allow_unsigned_callback = lambda _codec, msg_id: msg_id in unsigned_ok
+    return codec
