@@ -77,11 +77,22 @@ class Sitl:
         self.firmware = Firmware(firmware, vehicle)
         self.clock = RealTimeClock(self.tick_s) if realtime else LockstepClock(self.tick_s)
         self.pwm = (vehicle.rotors.pwm_min_us,) * 4
+        self.endpoint = None
 
-    def step(self, pilot: PilotInput) -> None:
+    def attach_endpoint(self, endpoint) -> None:
+        """Give the firmware a MAVLink endpoint on its UART."""
+        self.endpoint = endpoint
+
+    def step(self, pilot: PilotInput, uart_rx: bytes = b"") -> bytes:
+        """One tick; ``uart_rx`` arrived on the UART since the last tick, the
+        return value is what the firmware writes to it this tick."""
         frame = self.world.step(self.pwm, pilot.sticks())
+        if self.endpoint is not None:
+            self.endpoint.receive(uart_rx)
         self.pwm = self.firmware.tick(frame)
+        tx = self.endpoint.transmit() if self.endpoint is not None else b""
         self.clock.wait_tick()
+        return tx
 
     def height_above_surface_m(self) -> float:
         """True height of the landing gear above whatever is below (truth, for logs)."""

@@ -43,6 +43,16 @@ class LandParams:
 
 
 @dataclass(frozen=True)
+class FailsafeParams:
+    setpoint_timeout_s: float = spec(0.2, gt=0.0, le=5.0, unit="s",
+                                     doc="GUIDED_NOGPS setpoint older than this: level, ALT_HOLD")
+    gcs_timeout_s: float = spec(5.0, gt=0.0, le=60.0, unit="s",
+                                doc="no ground-station heartbeat this long while armed: LAND")
+    rc_override_timeout_s: float = spec(1.0, gt=0.0, le=10.0, unit="s",
+                                        doc="RC_CHANNELS_OVERRIDE expires without a refresh")
+
+
+@dataclass(frozen=True)
 class FirmwareParams:
     loop_rate_hz: int = spec(100, ge=50, le=1000, unit="Hz", doc="thesis 3.1.2")
     mag_rate_hz: int = spec(50, ge=1, le=100, unit="Hz")
@@ -62,6 +72,7 @@ class FirmwareParams:
     arming: ArmingParams = ArmingParams()
     land: LandParams = LandParams()
     mag_calibration: MagCalibration = MagCalibration()
+    failsafe: FailsafeParams = FailsafeParams()
 
     def __post_init__(self):
         for name in ("mag_rate_hz", "sonar_rate_hz"):
@@ -70,6 +81,6 @@ class FirmwareParams:
                 raise ConfigError("", name, f"must divide loop_rate_hz ({self.loop_rate_hz}) "
                                   "so the sub-rate is a whole number of ticks")
         for i, mode in enumerate(self.flight_modes):
-            if mode not in MODE_NAMES or mode == MODE_GUIDED_NOGPS:
-                raise ConfigError("", f"flight_modes[{i}]",
-                                  "expected 0 (STABILIZE), 2 (ALT_HOLD) or 9 (LAND)")
+            if mode not in MODE_NAMES:
+                raise ConfigError("", f"flight_modes[{i}]", "expected 0 (STABILIZE), 2 (ALT_HOLD), "
+                                  "9 (LAND) or 20 (GUIDED_NOGPS)")

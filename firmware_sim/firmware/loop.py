@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightmath.magnetometer_model import soft_iron_matrix
-from flightmath.quaternion import to_euler, to_matrix
+from flightmath.quaternion import from_euler, to_euler, to_matrix
 from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 from firmware_sim import hal
 
@@ -78,7 +78,17 @@ class Firmware:
         self.tick_count = 0
         self.armed = False
         self.mode = MODE_STABILIZE
-        self._mode_from_rc = True
+        self._rc_band: int | None = None   # last seen mode-switch position
+        self._rc_channels: tuple[int, ...] = ()
+        self._override: list[int] = [0] * hal.RC_CHANNELS  # 0: channel not overridden
+        self._override_tick = -10**9
+        # Ground-station links: GUIDED_NOGPS setpoint and heartbeat failsafes.
+        self._guided_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._guided_thrust_n = 0.0
+        self._guided_tick = -10**9
+        self._gcs_tick: int | None = None
+        self._failsafe_hold = False
+        self._channels_effective: tuple[int, ...] = ()
         self._yaw_target = 0.0
         self._height_target = 0.0
         self._stick_timer_s = 0.0
@@ -133,9 +143,20 @@ class Firmware:
         if frame.sonar is not None:
             self._sonar_reg = frame.sonar
         if frame.rc is not None:
-            self._sticks = sticks_from_rc(frame.rc.channels_us[:4], self.params.rc)
-            self._rc_mode_us = frame.rc.channels_us[4] if len(frame.rc.channels_us) > 4 else None
+            self._rc_channels = frame.rc.channels_us
             self._last["rc"] = k
+        fs = self.params.failsafe
+        override_live = (k - self._override_tick) * self.dt <= fs.rc_override_timeout_s
+        if frame.rc is not None or override_live or self._override_tick == k - 1:  # or just expired
+            ch = list(self._rc_channels) or [0] * hal.RC_CHANNELS
+            if override_live:
+                ch = [o if o else c for o, c in zip(self._override, ch + [0] * (8 - len(ch)))]
+            self._channels_effective = tuple(ch)
+            if ch[2]:
+                self._sticks = sticks_from_rc(ch[:4], self.params.rc)
+            self._rc_mode_us = ch[4] if len(ch) > 4 and ch[4] else None
+        if not override_live and (k - self._last["rc"]) * self.dt > 0.5:
+            self._sticks = Sticks()  # no transmitter and no override: hands off
         if k % self.mag_every == 0 and self._mag_reg is not None:
             mag, self._mag_reg = self._mag_reg, None
             self._mag_overflow = hal.MAG_OVERFLOW in mag.mag_lsb
@@ -171,9 +192,14 @@ class Firmware:
         self._r33 = rot[2, 2]
 
     def _rc_mode(self) -> int | None:
-        if not self._mode_from_rc or self._rc_mode_us is None:
+        """The mode-switch position's mode, only when the switch has moved
+        (as in ArduCopter: a ground-station mode change holds until then)."""
+        if self._rc_mode_us is None:
             return None
         band = sum(self._rc_mode_us > edge for edge in _MODE_BANDS_US)
+        if band == self._rc_band:
+            return None
+        self._rc_band = band
         return self.params.flight_modes[band]
 
     def _arm_logic(self, health: Health) -> None:
@@ -215,19 +241,74 @@ class Firmware:
             self.armed = False
             self._say(why)
 
-    def set_mode(self, mode: int, from_rc: bool = False) -> bool:
+    def set_mode(self, mode: int) -> bool:
         if mode not in MODE_NAMES:
             return False
+        self._failsafe_hold = False
+        self._channels_effective: tuple[int, ...] = ()
         if mode != self.mode:
             if mode in (MODE_ALT_HOLD, MODE_LAND):
                 self._height_target = self.height.height_m
                 self.alt_hold = AltitudeHoldState()
+            if mode == MODE_GUIDED_NOGPS:
+                # Until the first setpoint: level at the present heading and the
+                # present thrust; the setpoint timeout starts now.
+                self._guided_q = from_euler(0.0, 0.0, float(to_euler(self.state.q)[2]))
+                self._guided_thrust_n = self.status.thrust_n
+                self._guided_tick = self.tick_count
             self._touchdown_timer_s = 0.0
             self.mode = mode
             self._say(f"Mode {MODE_NAMES[mode]}")
-        if not from_rc:
-            self._mode_from_rc = False  # a ground-station choice wins until RC moves
         return True
+
+    # ------------------------------------------------------ ground station
+    def set_attitude_target(self, q, thrust_normalised: float) -> None:
+        """GUIDED_NOGPS setpoint: attitude and collective thrust as a fraction
+        of ``4 b w_max^2``.  The endpoint has validated both."""
+        self._guided_q = np.asarray(q, dtype=float) / np.linalg.norm(q)
+        self._guided_thrust_n = float(thrust_normalised) * self.vehicle.max_collective_thrust_n
+        self._guided_tick = self.tick_count
+
+    def rc_channels_us(self) -> tuple[int, ...]:
+        """The channels the firmware is using: receiver, or override where set."""
+        return self._channels_effective
+
+    def gcs_heartbeat(self) -> None:
+        self._gcs_tick = self.tick_count
+
+    def rc_override(self, channels_us) -> None:
+        """RC_CHANNELS_OVERRIDE: 0 releases a channel to the receiver,
+        65535 leaves it as it was (MAVLink's convention)."""
+        for i, v in enumerate(list(channels_us)[:hal.RC_CHANNELS]):
+            if v != 65535:
+                self._override[i] = int(v)
+        self._override_tick = self.tick_count
+
+    def update_params(self, params: FirmwareParams) -> None:
+        """New gains take effect at the next tick; estimator state is kept."""
+        if (params.loop_rate_hz, params.mag_rate_hz, params.sonar_rate_hz) != (
+                self.params.loop_rate_hz, self.params.mag_rate_hz, self.params.sonar_rate_hz):
+            raise ValueError("loop, magnetometer and sonar rates change only at boot")
+        self.params = params
+        self.observer = Observer(params.observer, params.mag_ref_ned_gauss)
+        cal = params.mag_calibration
+        self._mag_K = soft_iron_matrix(cal.scale, cal.misalignment_rad)
+        self._mag_K_inv = np.linalg.inv(self._mag_K)
+        self._mag_b = np.asarray(cal.offset_gauss)
+
+    def _failsafes(self) -> None:
+        """Stale setpoint -> level, ALT_HOLD; GCS silent -> LAND.  Neither
+        returns to the earlier mode by itself."""
+        fs, k = self.params.failsafe, self.tick_count
+        if (self.armed and self.mode == MODE_GUIDED_NOGPS
+                and (k - self._guided_tick) * self.dt > fs.setpoint_timeout_s):
+            self.set_mode(MODE_ALT_HOLD)
+            self._failsafe_hold = True
+            self._say("Failsafe: setpoint timeout, level and ALT_HOLD")
+        if (self.armed and self._gcs_tick is not None and self.mode != MODE_LAND
+                and (k - self._gcs_tick) * self.dt > fs.gcs_timeout_s):
+            self.set_mode(MODE_LAND)
+            self._say("Failsafe: ground station lost, LAND")
 
     def _say(self, text: str) -> None:
         self.status.messages.append(text)
@@ -236,6 +317,11 @@ class Firmware:
     def _setpoint(self) -> tuple[np.ndarray, float]:
         """Desired attitude and collective thrust for the active mode."""
         s, p, dt = self._sticks, self.params, self.dt
+        if self._failsafe_hold:
+            s = Sticks(throttle=0.5)  # hands off: level, hold the sonar height
+        if self.mode == MODE_GUIDED_NOGPS:
+            self._yaw_target = float(to_euler(self.state.q)[2])
+            return self._guided_q, self._guided_thrust_n
         if not self.armed or s.throttle <= p.arming.max_throttle:
             # On the ground the yaw stick arms and disarms; it must not wind
             # up a heading the vehicle would snap to at take-off.
@@ -278,7 +364,8 @@ class Firmware:
         self._estimate()
         rc_mode = self._rc_mode()
         if rc_mode is not None:
-            self.set_mode(rc_mode, from_rc=True)
+            self.set_mode(rc_mode)
+        self._failsafes()
         self._arm_logic(health)
         q_d, thrust = self._setpoint()
         torque = attitude_torque(q_d, self.state.q, self._gyro, self.state.bias_rad_s,
