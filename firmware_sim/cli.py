@@ -1,5 +1,9 @@
 """``firmware-sim``: the APM emulator's command line.
 
+    firmware-sim [--seed N] [--lockstep] [--serial DEV,BAUD] [--tcp PORT] [--key FILE] ...
+        The emulator on the emulated XBee pair (two pseudo-terminals): prints
+        ``link: /dev/pts/N`` (the ground station's end) once ready, then runs
+        the firmware at 100 Hz in real time until interrupted or --duration.
     firmware-sim demo [--seed N] [--realtime] [--hover-s S] [--json]
         The emulator's own demo flight (no ground station): arm on the sticks,
         take off in ALT_HOLD to about 1 m on the sonar, hover, LAND, disarm.
@@ -40,10 +44,40 @@ def cmd_demo(args) -> int:
     return 0 if ok else 1
 
 
+def cmd_serve(args) -> int:
+    from .process import serve
+    return serve(args, *_load_all(args.config_dir))
+
+
+def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="seed of sensor noise and radio faults")
+    p.add_argument("--lockstep", action="store_true",
+                   help="do not pace ticks to the wall clock (run as fast as possible)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
+    p.add_argument("--config-dir", type=Path, default=None,
+                   help="folder with vehicle/firmware/world/sensors.toml (default: configs/)")
+    p.add_argument("--eeprom", default=None, help="file keeping parameters set over MAVLink")
+    p.add_argument("--serial", default=None, metavar="DEV,BAUD",
+                   help="run on a real UART (an XBee on the bench) instead of the emulated pair")
+    p.add_argument("--tcp", type=int, default=None, metavar="PORT",
+                   help="also serve MAVLink on 127.0.0.1:PORT (0: any free port)")
+    p.add_argument("--key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)")
+    p.add_argument("--truth-udp", type=int, default=None, metavar="PORT",
+                   help="send SITL ground truth to 127.0.0.1:PORT (side channel, not the radio)")
+    radio = p.add_argument_group("emulated radio")
+    radio.add_argument("--baud", type=int, default=57600)
+    radio.add_argument("--latency-ms", type=float, default=0.0)
+    radio.add_argument("--byte-loss", type=float, default=0.0, help="probability per byte")
+    radio.add_argument("--bit-flip", type=float, default=0.0, help="probability per byte")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="firmware-sim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True)
+    _add_serve_arguments(parser)
+    parser.set_defaults(func=cmd_serve)
+    sub = parser.add_subparsers(dest="command")
     demo = sub.add_parser("demo", help="fly the emulator's own demo flight")
     demo.add_argument("--seed", type=int, default=0, help="seed of every sensor's noise (default 0)")
     demo.add_argument("--realtime", action="store_true", help="pace ticks to the wall clock")

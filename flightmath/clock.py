@@ -25,6 +25,9 @@ class LockstepClock:
     def now_s(self) -> float:
         return self.tick * self.period_s
 
+    def restart(self) -> None:
+        pass
+
     def wait_tick(self) -> None:
         self.tick += 1
 
@@ -41,6 +44,10 @@ class RealTimeClock:
 
     def now_s(self) -> float:
         return self.tick * self.period_s
+
+    def restart(self) -> None:
+        """Anchor the deadlines at this instant (after slow set-up work)."""
+        self.t0 = self._monotonic() - self.tick * self.period_s
 
     def wait_tick(self) -> None:
         self.tick += 1

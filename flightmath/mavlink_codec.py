@@ -40,7 +40,39 @@ def key_from_passphrase(passphrase: str) -> bytes:
 
 
 class SigningCodec(MAVLink):
-    """pymavlink's codec with signature verification in the spec's order."""
+    """pymavlink's codec with signature verification in the spec's order and
+    byte-level resynchronisation after a corrupt packet.
+
+    Resync: stock robust parsing discards the whole frame a corrupt length
+    byte claims, so one lost byte on a radio link also destroys the packets
+    that follow it.  After a frame fails to decode (bad CRC, bad flags,
+    unknown id), this parser rewinds to the byte after that frame's start
+    marker and scans again, so the next genuine packet is found wherever it
+    starts.  A frame that decoded but failed its signature is not rescanned:
+    its framing was sound.  Messages with ids outside the dialect cannot be
+    CRC-checked, so they are treated as corrupt too.
+    """
+
+    def parse_char(self, c):
+        self.buf.extend(c)
+        self.total_bytes_received += len(c)
+        m = self._MAVLink__parse_char_legacy()
+        if m is not None and m.get_type().startswith("UNKNOWN_"):
+            # An id we have no CRC_EXTRA for cannot be checked: on a noisy
+            # link it is far more likely corruption than a real message.
+            m = mavlink.MAVLink_bad_data(m.get_msgbuf(), "unknown message id: not verifiable")
+        if (m is not None and m.get_type() == "BAD_DATA" and len(m.data) > 1
+                and m.data[0] in (mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2)
+                and "signature" not in m.reason):
+            self.buf_index -= len(m.data) - 1
+        if m is not None:
+            self.total_packets_received += 1
+            if self.callback is not None:
+                self.callback(m, *self.callback_args, **self.callback_kwargs)
+        if self.buf_index != 0 and self.buf_len() == 0:
+            self.buf = bytearray()
+            self.buf_index = 0
+        return m
 
     def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's names)
         signing = self.signing

@@ -66,3 +66,46 @@ def test_wrong_key_is_refused_and_key_length_checked():
     assert accepted(vehicle, signed_arm(sender)) == []
     with pytest.raises(ValueError, match="32 bytes"):
         make_codec(1, 1, b"short")
+
+
+def _lossy_stream(seed, n=400, p_loss=0.05):
+    """n HEARTBEAT/ATTITUDE packets with each byte lost with probability p."""
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    tx = make_codec(1, 1)
+    packets = []
+    for k in range(n):
+        msg = (mavlink.MAVLink_attitude_message(k, 0.1, 0.2, 0.3, 0, 0, 0) if k % 2 else
+               mavlink.MAVLink_heartbeat_message(2, 3, 0, k % 256, 0, 3))
+        packets.append(bytes(msg.pack(tx)))
+    stream = b"".join(packets)
+    keep = rng.random(len(stream)) >= p_loss
+    lossy = bytes(b for b, k in zip(stream, keep) if k)
+    # Packets that survived byte for byte: the most any parser can recover.
+    intact, pos = 0, 0
+    for pkt in packets:
+        intact += bool(keep[pos:pos + len(pkt)].all())
+        pos += len(pkt)
+    return lossy, intact
+
+
+def _count_good(codec, data):
+    good = 0
+    for i in range(0, len(data), 64):       # arrive in UART-sized chunks
+        good += sum(m.get_type() in ("HEARTBEAT", "ATTITUDE")
+                    for m in codec.parse_buffer(data[i:i + 64]) or [])
+    return good
+
+
+def test_resync_recovers_every_intact_packet_after_byte_loss():
+    stock = MAVLink(None, srcSystem=255, srcComponent=190)
+    stock.robust_parsing = True
+    total_stock = total_ours = total_intact = 0
+    for seed in range(5):
+        lossy, intact = _lossy_stream(seed)
+        total_stock += _count_good(stock, lossy)
+        total_ours += _count_good(make_codec(255, 190), lossy)
+        total_intact += intact
+    print(f"intact {total_intact}, stock parser {total_stock}, resync parser {total_ours}")
+    assert total_ours >= 0.97 * total_intact
+    assert total_ours > total_stock

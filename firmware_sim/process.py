@@ -1,0 +1,232 @@
+"""The emulator as a running program: SITL on a serial port, paced by a clock.
+
+One loop, 100 Hz: read what the UART received, step world and firmware,
+write what the firmware sent.  The UART is a pyserial port: one end of the
+emulated XBee pair (:class:`firmware_sim.links.radio.RadioLink`) by default,
+or a real serial device (``--serial /dev/ttyUSB0,57600``: an XBee on the
+bench).  ``--tcp PORT`` also serves stock tools as ArduPilot's SITL does on
+5760: bytes from any TCP client go to the endpoint, and everything the
+endpoint sends goes to every client too.
+
+Ground truth (SITL only, never used by a controller) goes out on its own
+UDP side channel (``--truth-udp PORT``) as SIM_STATE plus DEBUG_VECT
+"TRUTH_POS", "TRUTH_VEL" and "TRUTH_DECK" from component 25, so it costs the
+radio no bandwidth and cannot be mistaken for telemetry.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+import serial
+
+from flightmath.mavlink_codec import make_codec, mavlink
+from flightmath.quaternion import to_euler
+
+from .firmware.endpoint import Endpoint
+from .firmware.param_table import ParamStore
+from .sitl import PilotInput, Sitl
+
+TRUTH_COMPONENT = mavlink.MAV_COMP_ID_USER1
+# The safety pilot's transmitter on the bench: on, sticks centred, throttle
+# low, mode switch in position 1 (the ground station changes modes over MAVLink).
+BENCH_TRANSMITTER = PilotInput(roll=0.0, pitch=0.0, throttle=0.0, yaw=0.0, mode_switch=-1.0)
+
+
+@dataclass
+class ProcessOptions:
+    realtime: bool = True
+    duration_s: float | None = None
+    truth_udp_port: int | None = None
+    truth_hz: int = 25
+    tcp_port: int | None = None
+
+
+class TcpServer:
+    """ArduPilot-SITL-style TCP port: any number of clients share the stream."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.listen(4)
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.clients: list[socket.socket] = []
+
+    def poll(self) -> bytes:
+        try:
+            conn, _ = self.sock.accept()
+            conn.setblocking(False)
+            self.clients.append(conn)
+        except BlockingIOError:
+            pass
+        data = b""
+        for c in list(self.clients):
+            try:
+                chunk = c.recv(65536)
+                if not chunk:
+                    raise ConnectionResetError
+                data += chunk
+            except BlockingIOError:
+                continue
+            except OSError:
+                self.clients.remove(c)
+                c.close()
+        return data
+
+    def send(self, data: bytes) -> None:
+        for c in list(self.clients):
+            try:
+                c.sendall(data)
+            except OSError:
+                self.clients.remove(c)
+                c.close()
+
+    def close(self) -> None:
+        for c in self.clients:
+            c.close()
+        self.sock.close()
+
+
+class TruthPublisher:
+    def __init__(self, port: int, system_id: int):
+        self.codec = make_codec(system_id, TRUTH_COMPONENT)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.addr = ("127.0.0.1", port)
+
+    def publish(self, sitl: Sitl) -> None:
+        truth, world = sitl.world.truth, sitl.world
+        t_us = int(round(world.t_s * 1e6))
+        q, p, v = truth.q[-1], truth.position_ned_m[-1], truth.velocity_ned_m_s[-1]
+        r, pi, y = to_euler(q)
+        w, f = truth.omega_body_rad_s[-1], truth.specific_force_body_m_s2[-1]
+        msgs = [
+            mavlink.MAVLink_sim_state_message(q[0], q[1], q[2], q[3], r, pi, y, f[0], f[1], f[2],
+                                              w[0], w[1], w[2], 0, 0, -p[2], 0, 0, v[0], v[1], v[2]),
+            mavlink.MAVLink_debug_vect_message(b"TRUTH_POS", t_us, p[0], p[1], p[2]),
+            mavlink.MAVLink_debug_vect_message(b"TRUTH_VEL", t_us, v[0], v[1], v[2]),
+            mavlink.MAVLink_debug_vect_message(b"TRUTH_DECK", t_us, world.platform_height_m(),
+                                               float(world.platform.climb_rate_m_s(world.t_s)),
+                                               sitl.height_above_surface_m()),
+        ]
+        data = b"".join(bytes(m.pack(self.codec)) for m in msgs)
+        try:
+            self.sock.sendto(data, self.addr)
+        except OSError:
+            pass  # nobody listening is fine
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def open_uart(path: str, baud: int, retries: int = 50) -> serial.Serial:
+    for attempt in range(retries):
+        try:
+            return serial.Serial(path, baudrate=baud, timeout=0, write_timeout=0)
+        except serial.SerialException:
+            if attempt == retries - 1:
+                raise
+            time.sleep(0.1)
+    raise AssertionError("unreachable")
+
+
+def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOptions,
+        tcp: TcpServer | None = None, truth: TruthPublisher | None = None,
+        pilot: PilotInput = BENCH_TRANSMITTER) -> int:
+    """The 100 Hz loop; returns when ``duration_s`` of simulated time passed or on SIGINT."""
+    truth_every = max(1, round(100 / opts.truth_hz)) if truth else 0
+    uart_ok = True
+    sitl.clock.restart()
+    try:
+        while opts.duration_s is None or sitl.world.t_s < opts.duration_s:
+            rx = b""
+            if uart_ok:
+                try:
+                    rx = uart.read(uart.in_waiting or 0) if uart.in_waiting else b""
+                except (serial.SerialException, OSError):
+                    uart_ok = False   # the radio went away; keep flying, retry below
+            if tcp is not None:
+                rx += tcp.poll()
+            tx = sitl.step(pilot, rx)
+            if tx:
+                if uart_ok:
+                    try:
+                        uart.write(tx)
+                    except (serial.SerialException, OSError):
+                        uart_ok = False
+                if tcp is not None:
+                    tcp.send(tx)
+            if truth_every and sitl.firmware.tick_count % truth_every == 0:
+                truth.publish(sitl)
+            if not uart_ok and sitl.firmware.tick_count % 50 == 0:
+                try:
+                    uart.close()
+                    uart.open()
+                    uart_ok = True
+                except (serial.SerialException, OSError):
+                    pass
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def serve(args, vehicle, fw_params, world, sensors) -> int:
+    """``firmware-sim`` without a subcommand: the emulator on a radio link."""
+    from .links.radio import RadioLink, RadioParams
+    key = _read_key(args.key) if args.key else None
+    store = ParamStore.open(fw_params, args.eeprom)
+    sitl = Sitl(vehicle, store.params, world, sensors, seed=args.seed, realtime=not args.lockstep)
+    endpoint = Endpoint(sitl.firmware, store, key=key,
+                        signing_timestamp=int((time.time() - 1420070400) * 1e5))
+    sitl.attach_endpoint(endpoint)
+    link = None
+    if args.serial:
+        dev, _, baud = args.serial.partition(",")
+        uart = open_uart(dev, int(baud or 57600))
+        print(f"link: {dev}", flush=True)
+    else:
+        radio = RadioParams(baud=args.baud, latency_s=args.latency_ms / 1000.0,
+                            loss_prob=args.byte_loss, flip_prob=args.bit_flip)
+        link = RadioLink(radio, seed=args.seed)
+        uart = open_uart(link.vehicle_port, args.baud)
+        print(f"link: {os.path.realpath(link.ground_port)}", flush=True)
+        print(f"link-stable: {link.ground_port}", flush=True)
+    tcp = TcpServer(args.tcp) if args.tcp is not None else None
+    if tcp:
+        print(f"tcp: 127.0.0.1:{tcp.port}", flush=True)
+    truth = TruthPublisher(args.truth_udp, endpoint.system_id) if args.truth_udp else None
+    opts = ProcessOptions(realtime=not args.lockstep, duration_s=args.duration,
+                          truth_udp_port=args.truth_udp, tcp_port=args.tcp)
+    try:
+        return run(sitl, endpoint, uart, opts, tcp, truth)
+    finally:
+        st = sitl.clock
+        print(f"ticks: {sitl.firmware.tick_count} overruns: {st.overruns}", file=sys.stderr, flush=True)
+        if link is not None:
+            print(f"radio: {link.stats()}", file=sys.stderr, flush=True)
+            link.close()
+        uart.close()
+        if tcp:
+            tcp.close()
+        if truth:
+            truth.close()
+
+
+def _read_key(path: str) -> bytes:
+    """A key file holds 32 raw bytes, or 64 hex digits, or a passphrase line."""
+    from flightmath.mavlink_codec import key_from_passphrase
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) == 32:
+        return data
+    text = data.decode("utf-8", "replace").strip()
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    if not text:
+        raise ValueError(f"{path}: empty key file")
+    return key_from_passphrase(text)
+
