@@ -3,7 +3,6 @@
 Everything here goes over real pseudo-terminals with pyserial, the radio
 bridge enforcing 57600 baud, exactly as the ground station will reach it.
 """
-import os
 import subprocess
 import sys
 import threading
@@ -115,9 +114,6 @@ def test_heartbeat_both_ways_mode_change_and_arm_over_ptys(emulator):
         assert peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         peer.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
-        # A refused arm carries its reason: STABILIZE with the throttle... low, but
-        # the vehicle must be level: it is, so refuse via a mode that needs RC? Use
-        # the gyro-calibration refusal of a freshly booted emulator instead.
     finally:
         peer.close()
 
@@ -196,3 +192,144 @@ def test_link_budget_headroom_at_57600(emulator):
         assert rx / dt <= 0.7 * budget and tx / dt <= 0.7 * budget
     finally:
         peer.close()
+
+
+def _arm_guided(peer):
+    peer.wait(lambda m: m.get_type() == "HEARTBEAT")
+    peer.heartbeat()
+    time.sleep(1.2)
+    assert peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert peer.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20).result == 0
+
+
+def test_failsafes_over_ptys(emulator):
+    """Setpoints stop -> level + ALT_HOLD after 0.2 s; heartbeats stop -> LAND after 5 s."""
+    _, port = emulator("--seed", "5")
+    peer = Peer(port)
+    try:
+        _arm_guided(peer)
+        for k in range(50):
+            peer.send(M.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.2))
+            if k % 25 == 0:
+                peer.heartbeat()
+            time.sleep(0.04)
+        t_last_setpoint = time.monotonic()
+        fs = peer.wait(lambda m: m.get_type() == "STATUSTEXT" and "setpoint timeout" in m.text)
+        delay = fs.t_rx - t_last_setpoint
+        print(f"setpoint failsafe {delay:.3f} s after the last setpoint")
+        assert 0.2 <= delay <= 0.2 + 0.02 + 0.1   # + two ticks + link latency and scheduling
+        hb = peer.wait(lambda m: m.get_type() == "HEARTBEAT" and m.t_rx > fs.t_rx)
+        assert mavutil.mode_string_v10(hb) == "ALT_HOLD"
+        peer.heartbeat()
+        t_last_hb = time.monotonic()
+        lost = peer.wait(lambda m: m.get_type() == "STATUSTEXT" and "ground station lost" in m.text,
+                         timeout=8.0)
+        delay = lost.t_rx - t_last_hb
+        print(f"GCS failsafe {delay:.3f} s after the last heartbeat")
+        assert delay == pytest.approx(5.0, abs=0.1)
+        hb = peer.wait(lambda m: m.get_type() == "HEARTBEAT" and m.t_rx > lost.t_rx)
+        assert mavutil.mode_string_v10(hb) == "LAND"
+    finally:
+        peer.close()
+
+
+def test_bad_setpoints_rejected_over_ptys(emulator):
+    _, port = emulator("--seed", "6")
+    peer = Peer(port)
+    try:
+        _arm_guided(peer)
+        for q in ([float("nan"), 0, 0, 0], [1.0, 0.0, 0.0, 0.1]):
+            peer.send(M.MAVLink_set_attitude_target_message(0, 1, 1, 7, q, 0, 0, 0, 0.3))
+        text = peer.wait(lambda m: m.get_type() == "STATUSTEXT" and "SET_ATTITUDE_TARGET" in m.text)
+        assert "rejected" in text.text
+        time.sleep(0.5)
+        assert len([m for m in peer.of_type("STATUSTEXT") if "SET_ATTITUDE_TARGET" in m.text]) == 1
+    finally:
+        peer.close()
+
+
+def test_signing_over_ptys_and_the_key_stays_out_of_logs(emulator, tmp_path):
+    from flightmath.mavlink_codec import key_from_passphrase, signing_timestamp
+    keyfile = tmp_path / "key.txt"
+    keyfile.write_text("correct horse battery staple\n")
+    proc, port = emulator("--seed", "7", "--key", str(keyfile))
+    peer = Peer(port)
+    peer.codec = make_codec(255, 190, key_from_passphrase("correct horse battery staple"),
+                            initial_timestamp=signing_timestamp(time.time()))
+    try:
+        hb = peer.wait(lambda m: m.get_type() == "HEARTBEAT")
+        assert hb._signed
+        time.sleep(1.2)
+        unsigned = make_codec(255, 190)
+        t0 = time.monotonic()
+        peer.port.write(bytes(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                             1, 0, 0, 0, 0, 0, 0).pack(unsigned)))
+        time.sleep(0.5)
+        assert not [m for m in peer.of_type("COMMAND_ACK") if m.t_rx > t0]   # refused silently
+        signed = bytes(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                      1, 0, 0, 0, 0, 0, 0).pack(peer.codec))
+        peer.port.write(signed)
+        ack = peer.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.t_rx > t0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        assert peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+        t1 = time.monotonic()
+        peer.port.write(signed)                                             # replay
+        time.sleep(0.5)
+        assert not [m for m in peer.of_type("COMMAND_ACK") if m.t_rx > t1]
+        peer.wait(lambda m: m.get_type() == "HEARTBEAT" and m.t_rx > t1
+                  and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    finally:
+        peer.close()
+    proc.terminate()
+    out, err = proc.communicate(timeout=5)
+    key = key_from_passphrase("correct horse battery staple")
+    for secret in ("correct horse", key.hex(), repr(key)):
+        assert secret not in out and secret not in err
+
+
+def test_stock_tool_over_tcp(emulator):
+    """pymavlink's own mavutil, as MAVProxy uses it, on the --tcp port."""
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--seed", "8", "--tcp", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline() for _ in range(3)]
+        tcp = [ln for ln in lines if ln.startswith("tcp:")][0].split()[1]
+        conn = mavutil.mavlink_connection(f"tcp:{tcp}", source_system=255, dialect="ardupilotmega")
+        assert conn.wait_heartbeat(timeout=5) is not None
+        assert conn.flightmode == "STABILIZE"
+        conn.set_mode(20)
+        for _ in range(30):
+            conn.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+            if conn.flightmode == "GUIDED_NOGPS":
+                break
+        assert conn.flightmode == "GUIDED_NOGPS"
+        conn.close()
+    finally:
+        proc.terminate()
+        proc.wait(5)
+
+
+def test_serial_option_runs_on_a_given_uart():
+    """--serial DEV,BAUD: the emulator on a UART it is given (here a bare pty)."""
+    import os
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial", f"{path},57600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == f"link: {path}"
+        codec = make_codec(255, 190)
+        deadline, got = time.monotonic() + 5, []
+        while time.monotonic() < deadline and not got:
+            import select
+            if select.select([master], [], [], 0.2)[0]:
+                got = [m for m in codec.parse_buffer(os.read(master, 4096)) or []
+                       if m.get_type() == "HEARTBEAT"]
+        assert got and got[0].autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        os.close(master)
+        os.close(slave)
