@@ -133,20 +133,23 @@ def integrate(q, omega_body, dt):
     return normalize(mul(q, from_rotvec(omega_body * dt)))
 
 
+@njit(cache=True, inline="always")
+def matrix_elements(w, x, y, z):
+    """The nine entries of ``R(q)``, row by row, as scalars (for kernels that
+    must not allocate; numba inlines this)."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 @njit(cache=True)
 def to_matrix(q):
     """Rotation matrix ``R(q)`` (body to inertial) of a unit quaternion."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
+    e = matrix_elements(q[0], q[1], q[2], q[3])
     r = np.empty((3, 3))
-    r[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    r[0, 1] = 2.0 * (x * y - w * z)
-    r[0, 2] = 2.0 * (x * z + w * y)
-    r[1, 0] = 2.0 * (x * y + w * z)
-    r[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    r[1, 2] = 2.0 * (y * z - w * x)
-    r[2, 0] = 2.0 * (x * z - w * y)
-    r[2, 1] = 2.0 * (y * z + w * x)
-    r[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    r[0, 0], r[0, 1], r[0, 2] = e[0], e[1], e[2]
+    r[1, 0], r[1, 1], r[1, 2] = e[3], e[4], e[5]
+    r[2, 0], r[2, 1], r[2, 2] = e[6], e[7], e[8]
     return r
 
 

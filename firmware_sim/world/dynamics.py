@@ -33,6 +33,7 @@ import numpy as np
 
 from flightmath._jit import njit
 from flightmath.params import spec
+from flightmath.quaternion import matrix_elements
 from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 
 N_STATE = 17
@@ -97,16 +98,7 @@ def _contact(x, prm, plat, out):
     """
     for j in range(6):
         out[j] = 0.0
-    w, a, b, c = x[6], x[7], x[8], x[9]
-    r00 = 1.0 - 2.0 * (b * b + c * c)
-    r01 = 2.0 * (a * b - w * c)
-    r02 = 2.0 * (a * c + w * b)
-    r10 = 2.0 * (a * b + w * c)
-    r11 = 1.0 - 2.0 * (a * a + c * c)
-    r12 = 2.0 * (b * c - w * a)
-    r20 = 2.0 * (a * c - w * b)
-    r21 = 2.0 * (b * c + w * a)
-    r22 = 1.0 - 2.0 * (a * a + b * b)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = matrix_elements(x[6], x[7], x[8], x[9])
     gw, gh = prm[_GW], prm[_GH]
     ox, oy, oz = x[10], x[11], x[12]
     for i in range(4):

@@ -13,7 +13,7 @@ import numpy as np
 
 from flightmath._jit import njit
 from flightmath.params import spec
-from flightmath.quaternion import from_euler
+from flightmath.quaternion import from_euler, matrix_elements
 from flightmath.vehicle import Vehicle, omega_from_pwm
 from firmware_sim import hal
 
@@ -52,16 +52,8 @@ def truth_extras(states, accel, plat_end, g, sf_body, rng):
     is to the platform top if the ray along body z hits it, else the floor.
     """
     for k in range(states.shape[0]):
-        w, a, b, c = states[k, 6], states[k, 7], states[k, 8], states[k, 9]
-        r00 = 1.0 - 2.0 * (b * b + c * c)
-        r01 = 2.0 * (a * b - w * c)
-        r02 = 2.0 * (a * c + w * b)
-        r10 = 2.0 * (a * b + w * c)
-        r11 = 1.0 - 2.0 * (a * a + c * c)
-        r12 = 2.0 * (b * c - w * a)
-        r20 = 2.0 * (a * c - w * b)
-        r21 = 2.0 * (b * c + w * a)
-        r22 = 1.0 - 2.0 * (a * a + b * b)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = matrix_elements(
+            states[k, 6], states[k, 7], states[k, 8], states[k, 9])
         fx, fy, fz = accel[k, 0], accel[k, 1], accel[k, 2] - g
         sf_body[k, 0] = r00 * fx + r10 * fy + r20 * fz
         sf_body[k, 1] = r01 * fx + r11 * fy + r21 * fz

@@ -35,6 +35,7 @@ from firmware_sim.hal import MAG_LSB_PER_GAUSS, MAG_OVERFLOW, MAG_RANGE_LSB, Mag
 from firmware_sim.world.truth import TruthBlock
 from flightmath._jit import njit
 from flightmath.magnetometer_model import THUNDER_BAY_FIELD_NED_GAUSS, soft_iron_matrix
+from flightmath.quaternion import matrix_elements
 
 from .config import MagConfig
 from .schedule import PeriodicSchedule
@@ -49,17 +50,8 @@ _P_IREF, _P_WREF, _P_SIGMA, _P_LEN = 21, 22, 23, 24
 @njit(cache=True)
 def _mag_kernel(q, rotor, par, noise):
     """One reading in counts, ``(x, y, z)``, from attitude ``q`` and rotor speeds."""
-    w, qx, qy, qz = q[0], q[1], q[2], q[3]
-    # R^T m_I: row j of R^T is column j of R(q) (quaternion.to_matrix).
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - w * qz)
-    r02 = 2.0 * (qx * qz + w * qy)
-    r10 = 2.0 * (qx * qy + w * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - w * qx)
-    r20 = 2.0 * (qx * qz - w * qy)
-    r21 = 2.0 * (qy * qz + w * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # R^T m_I: row j of R^T is column j of R(q).
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = matrix_elements(q[0], q[1], q[2], q[3])
     mx, my, mz = par[_P_MI], par[_P_MI + 1], par[_P_MI + 2]
     ratio3 = 0.0
     for i in range(4):
