@@ -26,7 +26,11 @@ from .world.world import World, WorldParams
 
 @dataclass(frozen=True)
 class PilotInput:
-    """What the person at the transmitter does: normalised sticks and the mode switch."""
+    """What the person at the transmitter does: normalised sticks and the mode switch.
+
+    Stick directions as the transmitter's: roll right positive, pitch stick
+    forward positive (nose down, Mode 2), throttle 0..1, yaw right positive.
+    """
     roll: float = 0.0
     pitch: float = 0.0
     throttle: float = 0.0
@@ -39,10 +43,35 @@ class PilotInput:
 
 @dataclass(frozen=True)
 class Segment:
-    """Hold ``pilot`` from the previous segment's end until ``until_s``."""
+    """Hold ``pilot`` from the previous segment's end until ``until_s``.
+
+    With ``hold_position`` the pilot also steers roll and pitch to keep the
+    vehicle over its take-off point, as a person watching it would (a human
+    in the loop may look at the true position; no controller may).
+    """
     until_s: float
     pilot: PilotInput
     label: str = ""
+    hold_position: bool = False
+
+
+def position_holding_pilot(base: PilotInput, truth, home_ned_m, max_stick: float = 0.25,
+                           max_tilt_deg: float = 20.0) -> PilotInput:
+    """Sticks of a pilot nudging the vehicle back over ``home_ned_m``.
+
+    A PD law on the true horizontal position, turned into the vehicle's
+    heading frame: pitch nose-down accelerates forward, roll right goes right.
+    """
+    p, v = truth.position_ned_m[-1], truth.velocity_ned_m_s[-1]
+    yaw = to_euler(truth.q[-1])[2]
+    a_n = -0.5 * (p[0] - home_ned_m[0]) - 0.8 * v[0]
+    a_e = -0.5 * (p[1] - home_ned_m[1]) - 0.8 * v[1]
+    c, s = math.cos(yaw), math.sin(yaw)
+    a_fwd, a_right = c * a_n + s * a_e, -s * a_n + c * a_e
+    per_stick = math.radians(max_tilt_deg) * 9.81   # m/s^2 for a full stick (small angles)
+    clip = lambda x: max(-max_stick, min(max_stick, x))  # noqa: E731
+    return PilotInput(roll=clip(a_right / per_stick), pitch=clip(a_fwd / per_stick),
+                      throttle=base.throttle, yaw=base.yaw, mode_switch=base.mode_switch)
 
 
 @dataclass
@@ -110,9 +139,13 @@ class Sitl:
         result = RunResult()
         start = time.perf_counter()
         k = 0
+        home = self.world.x[0:3].copy()
         for seg in script:
             while self.world.t_s < seg.until_s - 1e-9:
-                self.step(seg.pilot)
+                pilot = seg.pilot
+                if seg.hold_position and self.world.truth is not None:
+                    pilot = position_holding_pilot(pilot, self.world.truth, home)
+                self.step(pilot)
                 if k % every == 0:
                     result.records.append(self.record(seg.label))
                 k += 1
@@ -129,9 +162,9 @@ def demo_script(hover_s: float = 10.0) -> list[Segment]:
         Segment(2.0, idle, "wait"),                                   # observer settles
         Segment(3.2, PilotInput(throttle=0.0, yaw=1.0, mode_switch=0.0), "arm"),  # 1 s hold
         Segment(4.0, PilotInput(throttle=0.5, mode_switch=0.0), "spool"),
-        Segment(5.7, PilotInput(throttle=0.8, mode_switch=0.0), "climb"),  # 0.5 m/s
-        Segment(5.7 + hover_s, PilotInput(throttle=0.5, mode_switch=0.0), "hover"),
-        Segment(5.7 + hover_s + 8.0, PilotInput(throttle=0.5, mode_switch=1.0), "land"),
+        Segment(6.2, PilotInput(throttle=0.8, mode_switch=0.0), "climb", True),  # 0.5 m/s
+        Segment(6.2 + hover_s, PilotInput(throttle=0.5, mode_switch=0.0), "hover", True),
+        Segment(6.2 + hover_s + 8.0, PilotInput(throttle=0.5, mode_switch=1.0), "land", True),
     ]
 
 
