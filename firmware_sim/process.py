@@ -16,6 +16,7 @@ radio no bandwidth and cannot be mistaken for telemetry.
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import sys
 import time
@@ -113,7 +114,7 @@ class TruthPublisher:
                                                float(world.platform.climb_rate_m_s(world.t_s)),
                                                sitl.height_above_surface_m()),
         ]
-        data = b"".join(bytes(m.pack(self.codec)) for m in msgs)
+        data = b"".join(self.codec.encode(m) for m in msgs)
         try:
             self.sock.sendto(data, self.addr)
         except OSError:
@@ -177,6 +178,9 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
 def serve(args, vehicle, fw_params, world, sensors) -> int:
     """``firmware-sim`` without a subcommand: the emulator on a radio link."""
     from .links.radio import RadioLink, RadioParams
+    # SIGTERM (how tests and supervisors stop us) unwinds like Ctrl-C, so the
+    # radio's ptys and temporary folder are cleaned up.
+    signal.signal(signal.SIGTERM, _terminate)
     key = _read_key(args.key) if args.key else None
     store = ParamStore.open(fw_params, args.eeprom)
     sitl = Sitl(vehicle, store.params, world, sensors, seed=args.seed, realtime=not args.lockstep)
@@ -214,6 +218,10 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
             tcp.close()
         if truth:
             truth.close()
+
+
+def _terminate(_signum, _frame):
+    raise KeyboardInterrupt
 
 
 def _read_key(path: str) -> bytes:

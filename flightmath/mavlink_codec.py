@@ -2,7 +2,7 @@
 
 pymavlink's generated ``MAVLink`` class, ardupilotmega dialect, imported
 directly (never chosen by environment variables), driven with bytes in and
-bytes out: ``codec.parse_buffer(data)`` and ``msg.pack(codec)``.
+bytes out: ``codec.parse_buffer(data)`` and ``codec.encode(msg)``.
 
 Signing.  pymavlink 2.4.50's ``check_signature`` records a stream's
 timestamp *before* it verifies the signature, so one forged packet carrying a
@@ -52,6 +52,16 @@ class SigningCodec(MAVLink):
     its framing was sound.  Messages with ids outside the dialect cannot be
     CRC-checked, so they are treated as corrupt too.
     """
+
+    def encode(self, msg) -> bytes:
+        """Pack (and sign) ``msg`` and advance the sequence number.
+
+        ``msg.pack(codec)`` alone leaves ``seq`` where it was (only pymavlink's
+        file-writing ``send`` advances it), so a receiver could not count loss.
+        """
+        data = bytes(msg.pack(self))
+        self.seq = (self.seq + 1) % 256
+        return data
 
     def parse_char(self, c):
         self.buf.extend(c)

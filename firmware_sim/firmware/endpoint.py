@@ -252,7 +252,7 @@ class Endpoint:
         return out
 
     def _send(self, msg) -> None:
-        self._out.append(bytes(msg.pack(self.codec)))
+        self._out.append(self.codec.encode(msg))
         self.counters["tx_packets"] += 1
 
     def _statustext(self, severity: int, text: str) -> None:

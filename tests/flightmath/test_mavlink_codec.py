@@ -109,3 +109,11 @@ def test_resync_recovers_every_intact_packet_after_byte_loss():
     print(f"intact {total_intact}, stock parser {total_stock}, resync parser {total_ours}")
     assert total_ours >= 0.97 * total_intact
     assert total_ours > total_stock
+
+
+def test_encode_advances_the_sequence_number():
+    tx, rx = make_codec(1, 1), make_codec(255, 190)
+    hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3)
+    data = b"".join(tx.encode(hb) for _ in range(300))
+    seqs = [m.get_seq() for m in rx.parse_buffer(data)]
+    assert seqs == [k % 256 for k in range(300)]
