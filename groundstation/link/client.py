@@ -342,7 +342,7 @@ class VehicleClient:
 
     # -- parameters -----------------------------------------------------------------
     def fetch_params(self, timeout_s: float = 30.0, *, gap_s: float = 0.3,
-                     batch: int = 20) -> dict[str, float]:
+                     batch: int = 40) -> dict[str, float]:
         """The vehicle's full parameter list ``{name: value}`` in index order.
 
         PARAM_REQUEST_LIST, then whenever the stream pauses for ``gap_s``, the

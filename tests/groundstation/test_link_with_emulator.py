@@ -1,0 +1,149 @@
+"""The ground station's VehicleClient against the real emulator process,
+through the emulated XBee pair (pseudo-terminals, 57600 baud)."""
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from groundstation.link.client import VehicleClient
+from groundstation.link.tlog import read_tlog
+from flightmath.mavlink_codec import mavlink as M
+
+
+@pytest.fixture
+def emulator():
+    procs = []
+
+    def start(*extra):
+        proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", *extra],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = proc.stdout.readline()
+        assert line.startswith("link: /dev/pts/"), line + proc.stderr.read()
+        stable = proc.stdout.readline().split()[1]
+        procs.append(proc)
+        return stable
+    yield start
+    for p in procs:
+        p.terminate()
+        p.wait(5)
+
+
+def test_client_flies_the_command_set(emulator, tmp_path):
+    port = emulator("--seed", "11")
+    tlog = tmp_path / "flight.tlog"
+    with VehicleClient(f"{port},57600", tlog_path=tlog) as gcs:
+        state = gcs.wait_heartbeat(timeout_s=5)
+        assert state.mode_name == "STABILIZE" and not state.armed
+        assert gcs.set_mode("GUIDED_NOGPS") == M.MAV_RESULT_ACCEPTED
+        deadline = time.monotonic() + 3
+        while gcs.vehicle_state.mode_name != "GUIDED_NOGPS" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert gcs.vehicle_state.mode_name == "GUIDED_NOGPS"
+        time.sleep(1.0)                                      # boot gyro calibration
+        assert gcs.arm() == M.MAV_RESULT_ACCEPTED
+        assert gcs.disarm() == M.MAV_RESULT_ACCEPTED
+        results = gcs.request_streams()
+        assert all(r == M.MAV_RESULT_ACCEPTED for r in results.values())
+        time.sleep(2.0)
+        # Attitude telemetry, mapped from vehicle boot time to host time by TIMESYNC.
+        assert gcs.timesync_synced
+        now = gcs.now_s()
+        q, omega = gcs.attitude_at(now - 0.1)
+        assert abs(np.linalg.norm(q) - 1) < 1e-9 and np.linalg.norm(omega) < 0.05
+        t_rx, msg = gcs.latest_with_time("ATTITUDE_QUATERNION")
+        one_way = gcs.host_to_vehicle_s(t_rx) - msg.time_boot_ms / 1000
+        assert -0.02 < one_way < 0.08                        # air time + scheduling
+        report = gcs.link_report()
+        print(report.summary())
+        assert report.lost == 0
+    packets = read_tlog(tlog)
+    assert len(packets) > 100
+    out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
+                          "HEARTBEAT", str(tlog)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.count("HEARTBEAT") >= 3
+
+
+def test_refused_arm_reports_why_and_rc_override_works(emulator):
+    """The ground station pushes the throttle up with RC_CHANNELS_OVERRIDE; the
+    vehicle (STABILIZE needs the throttle low to arm) refuses and says why."""
+    port = emulator("--seed", "14")
+    with VehicleClient(f"{port},57600") as gcs:
+        gcs.wait_heartbeat(timeout_s=5)
+        time.sleep(1.2)
+        for _ in range(5):
+            gcs.send(M.MAVLink_rc_channels_override_message(1, 1, 0, 0, 1700, 0, 0, 0, 0, 0))
+            time.sleep(0.05)
+        assert gcs.arm() == M.MAV_RESULT_DENIED
+        assert gcs.latest("COMMAND_ACK").result_param2 == 6   # "throttle"
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:   # the STATUSTEXT follows the ACK
+            texts = [text for _, _, text in gcs.statustexts()]
+            if any(t.startswith("Arm:") for t in texts):
+                break
+            time.sleep(0.05)
+        assert any(t.startswith("Arm: throttle not low") for t in texts), texts
+        assert not gcs.vehicle_state.armed
+        time.sleep(1.2)                       # the override expires: throttle back to the stick
+        assert gcs.arm() == M.MAV_RESULT_ACCEPTED
+        assert gcs.set_param("ARM_TILT_MAX", 12.5) == pytest.approx(12.5)
+
+
+def test_client_fetches_params_over_a_lossy_link(emulator):
+    from firmware_sim.firmware import param_table
+    port = emulator("--seed", "12", "--byte-loss", "0.05")
+    with VehicleClient(f"{port},57600") as gcs:
+        gcs.wait_heartbeat(timeout_s=10)
+        t0 = time.monotonic()
+        params = gcs.fetch_params(timeout_s=60)
+        print(f"{len(params)} parameters in {time.monotonic() - t0:.1f} s at 5% byte loss")
+        assert list(params) == list(param_table.NAMES)
+        assert params["ATT_ALPHA"] == pytest.approx(4.2)
+        assert gcs.link_report().lost > 0            # loss was real and was counted
+
+
+def test_client_survives_the_serial_port_vanishing(emulator, tmp_path):
+    """The radio's USB serial port unplugged and replugged: the client reopens it."""
+    from firmware_sim.links.radio import RadioLink
+    from firmware_sim.process import open_uart
+    # Here the bridge lives in the test, so the test can pull the plug; the
+    # emulator runs on the far end through --serial.
+    link = RadioLink()
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial",
+                             f"{link.vehicle_port},57600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    del open_uart
+    try:
+        proc.stdout.readline()
+        with VehicleClient(f"{link.ground_port},57600") as gcs:
+            gcs.wait_heartbeat(timeout_s=5)
+            link.unplug_ground()
+            time.sleep(1.5)
+            link.replug_ground()
+            before = gcs.vehicle_state.t_host_s
+            deadline = time.monotonic() + 6
+            while gcs.vehicle_state.t_host_s == before and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert gcs.vehicle_state.t_host_s > before       # heartbeats flow again
+            assert gcs.transport.counters.reopen_successes >= 1
+            assert gcs.set_mode("ALT_HOLD") == M.MAV_RESULT_ACCEPTED
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        link.close()
+
+
+def test_client_survives_garbage_and_resumes(emulator):
+    """Random bytes and truncated packets on the wire crash neither side."""
+    port = emulator("--seed", "13")
+    rng = np.random.default_rng(5)
+    with VehicleClient(f"{port},57600") as gcs:
+        gcs.wait_heartbeat(timeout_s=5)
+        hb = bytes(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(gcs._tx_codec))
+        for _ in range(20):
+            gcs.transport.write(rng.integers(0, 256, 200, dtype=np.uint8).tobytes())
+            gcs.transport.write(hb[: rng.integers(1, len(hb))])
+        time.sleep(0.5)
+        assert gcs.set_mode("LAND") == M.MAV_RESULT_ACCEPTED
+        assert gcs.errors == 0
