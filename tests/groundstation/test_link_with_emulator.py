@@ -147,3 +147,73 @@ def test_client_survives_garbage_and_resumes(emulator):
         time.sleep(0.5)
         assert gcs.set_mode("LAND") == M.MAV_RESULT_ACCEPTED
         assert gcs.errors == 0
+
+
+def test_link_budget_headroom_measured_at_the_bridge():
+    """The telemetry the flow pipeline needs down and 25 Hz setpoints up each
+    use <= 70% of 57600 baud, counted by the radio bridge itself."""
+    from firmware_sim.links.radio import RadioLink
+    link = RadioLink()
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial",
+                             f"{link.vehicle_port},57600"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        proc.stdout.readline()
+        with VehicleClient(f"{link.ground_port},57600") as gcs:
+            gcs.wait_heartbeat(timeout_s=5)
+            assert all(r == M.MAV_RESULT_ACCEPTED for r in gcs.request_streams().values())
+            gcs.set_mode("GUIDED_NOGPS")
+            time.sleep(1.0)
+            before, t0 = link.stats(), time.monotonic()
+            counted = []
+            gcs.add_listener(lambda m, t: counted.append(m.get_type()))
+            k = 0
+            while time.monotonic() - t0 < 5.0:
+                gcs.send_attitude_setpoint([1.0, 0.0, 0.0, 0.0], 0.3)
+                k += 1
+                time.sleep(max(0.0, t0 + k * 0.04 - time.monotonic()))
+            dt = time.monotonic() - t0
+            after = link.stats()
+        budget = 57600 / 10
+        down = (after["to_ground"]["bytes_out"] - before["to_ground"]["bytes_out"]) / dt
+        up = (after["to_vehicle"]["bytes_out"] - before["to_vehicle"]["bytes_out"]) / dt
+        att_hz = counted.count("ATTITUDE_QUATERNION") / dt
+        print(f"at the bridge: down {down:.0f} B/s ({100 * down / budget:.0f}%), "
+              f"up {up:.0f} B/s ({100 * up / budget:.0f}%); attitude {att_hz:.1f} Hz, "
+              f"sonar {counted.count('DISTANCE_SENSOR') / dt:.1f} Hz")
+        assert att_hz >= 49.0 and counted.count("DISTANCE_SENSOR") / dt >= 19.0
+        assert counted.count("HEARTBEAT") >= 4 and counted.count("SYS_STATUS") >= 4
+        assert down <= 0.7 * budget and up <= 0.7 * budget
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        link.close()
+
+
+def test_signed_session_and_truth_side_channel(emulator, tmp_path):
+    import socket
+    from flightmath.mavlink_codec import key_from_passphrase, make_codec
+    keyfile = tmp_path / "key"
+    key = key_from_passphrase("field day")
+    keyfile.write_bytes(key)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(3.0)
+    port = emulator("--seed", "15", "--key", str(keyfile), "--truth-udp", str(sock.getsockname()[1]))
+    with VehicleClient(f"{port},57600", key=key) as gcs:
+        gcs.wait_heartbeat(timeout_s=5)
+        assert gcs.set_mode("ALT_HOLD") == M.MAV_RESULT_ACCEPTED
+    with VehicleClient(f"{port},57600") as unsigned:   # no key: it hears, but is not obeyed
+        unsigned.wait_heartbeat(timeout_s=5)
+        with pytest.raises(TimeoutError):
+            unsigned.set_mode("LAND", timeout_s=0.5, retries=1)
+    codec = make_codec(255, 191)
+    seen = {}
+    for _ in range(20):
+        for m in codec.parse_buffer(sock.recv(4096)) or []:
+            seen[m.get_type() if m.get_type() != "DEBUG_VECT" else m.name] = m
+    sock.close()
+    assert {"SIM_STATE", "TRUTH_POS", "TRUTH_VEL", "TRUTH_DECK"} <= set(seen)
+    assert seen["SIM_STATE"].get_srcComponent() == M.MAV_COMP_ID_USER1
+    deck = seen["TRUTH_DECK"]
+    assert deck.x == pytest.approx(0.30) and deck.z == pytest.approx(0.0, abs=0.01)
