@@ -12,26 +12,8 @@ from groundstation.link.tlog import read_tlog
 from flightmath.mavlink_codec import mavlink as M
 
 
-@pytest.fixture
-def emulator():
-    procs = []
-
-    def start(*extra):
-        proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", *extra],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = proc.stdout.readline()
-        assert line.startswith("link: /dev/pts/"), line + proc.stderr.read()
-        stable = proc.stdout.readline().split()[1]
-        procs.append(proc)
-        return stable
-    yield start
-    for p in procs:
-        p.terminate()
-        p.wait(5)
-
-
 def test_client_flies_the_command_set(emulator, tmp_path):
-    port = emulator("--seed", "11")
+    _, _, port = emulator("--seed", "11")
     tlog = tmp_path / "flight.tlog"
     with VehicleClient(f"{port},57600", tlog_path=tlog) as gcs:
         state = gcs.wait_heartbeat(timeout_s=5)
@@ -68,7 +50,7 @@ def test_client_flies_the_command_set(emulator, tmp_path):
 def test_refused_arm_reports_why_and_rc_override_works(emulator):
     """The ground station pushes the throttle up with RC_CHANNELS_OVERRIDE; the
     vehicle (STABILIZE needs the throttle low to arm) refuses and says why."""
-    port = emulator("--seed", "14")
+    _, _, port = emulator("--seed", "14")
     with VehicleClient(f"{port},57600") as gcs:
         gcs.wait_heartbeat(timeout_s=5)
         time.sleep(1.2)
@@ -92,7 +74,7 @@ def test_refused_arm_reports_why_and_rc_override_works(emulator):
 
 def test_client_fetches_params_over_a_lossy_link(emulator):
     from firmware_sim.firmware import param_table
-    port = emulator("--seed", "12", "--byte-loss", "0.05")
+    _, _, port = emulator("--seed", "12", "--byte-loss", "0.05")
     with VehicleClient(f"{port},57600") as gcs:
         gcs.wait_heartbeat(timeout_s=10)
         t0 = time.monotonic()
@@ -136,7 +118,7 @@ def test_client_survives_the_serial_port_vanishing(emulator, tmp_path):
 
 def test_client_survives_garbage_and_resumes(emulator):
     """Random bytes and truncated packets on the wire crash neither side."""
-    port = emulator("--seed", "13")
+    _, _, port = emulator("--seed", "13")
     rng = np.random.default_rng(5)
     with VehicleClient(f"{port},57600") as gcs:
         gcs.wait_heartbeat(timeout_s=5)
@@ -199,7 +181,7 @@ def test_signed_session_and_truth_side_channel(emulator, tmp_path):
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(3.0)
-    port = emulator("--seed", "15", "--key", str(keyfile), "--truth-udp", str(sock.getsockname()[1]))
+    _, _, port = emulator("--seed", "15", "--key", str(keyfile), "--truth-udp", str(sock.getsockname()[1]))
     with VehicleClient(f"{port},57600", key=key) as gcs:
         gcs.wait_heartbeat(timeout_s=5)
         assert gcs.set_mode("ALT_HOLD") == M.MAV_RESULT_ACCEPTED

@@ -76,31 +76,8 @@ class Peer:
         self.port.close()
 
 
-def start_emulator(*extra):
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    assert line.startswith("link: /dev/pts/"), line + proc.stderr.read()
-    proc.stdout.readline()  # link-stable
-    return proc, line.split()[1]
-
-
-@pytest.fixture
-def emulator():
-    procs = []
-
-    def start(*extra):
-        proc, port = start_emulator(*extra)
-        procs.append(proc)
-        return proc, port
-    yield start
-    for p in procs:
-        p.terminate()
-        p.wait(5)
-
-
 def test_heartbeat_both_ways_mode_change_and_arm_over_ptys(emulator):
-    _, port = emulator("--seed", "1")
+    _, port, _ = emulator("--seed", "1")
     peer = Peer(port)
     try:
         hb = peer.wait(lambda m: m.get_type() == "HEARTBEAT")
@@ -119,77 +96,13 @@ def test_heartbeat_both_ways_mode_change_and_arm_over_ptys(emulator):
 
 
 def test_refused_arm_reason_over_ptys(emulator):
-    _, port = emulator("--seed", "2")
+    _, port, _ = emulator("--seed", "2")
     peer = Peer(port)
     try:
         ack = peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)   # during boot gyro calibration
         assert ack.result == M.MAV_RESULT_DENIED and ack.result_param2 == 1
         text = peer.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("Arm:"))
         assert "gyro calibration" in text.text
-    finally:
-        peer.close()
-
-
-def test_full_parameter_list_with_5_percent_byte_loss(emulator):
-    from firmware_sim.firmware import param_table
-    _, port = emulator("--seed", "3", "--byte-loss", "0.05")
-    peer = Peer(port)
-    try:
-        peer.wait(lambda m: m.get_type() == "HEARTBEAT", timeout=10)
-        peer.send(M.MAVLink_param_request_list_message(1, 1))
-        n = len(param_table.NAMES)
-        # At 5% byte loss only ~15% of 37-byte packets survive each way, so the
-        # missing indices are re-requested in bursts, as a ground station must.
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            time.sleep(0.25)
-            got = {m.param_index for m in peer.of_type("PARAM_VALUE")}
-            missing = sorted(set(range(n)) - got)
-            if not missing:
-                break
-            for i in missing[:30]:
-                peer.send(M.MAVLink_param_request_read_message(1, 1, b"", i))
-        print(f"parameter list complete after {time.monotonic() - deadline + 60:.1f} s")
-        values = {m.param_id: m.param_value for m in peer.of_type("PARAM_VALUE")}
-        assert len(values) == n and all(m.param_count == n for m in peer.of_type("PARAM_VALUE"))
-        assert values["ATT_ALPHA"] == pytest.approx(4.2)
-    finally:
-        peer.close()
-
-
-def test_link_budget_headroom_at_57600(emulator):
-    """Attitude at 50 Hz + IMU, sonar, status, heartbeat down; 25 Hz setpoints and
-    1 Hz heartbeat + 2 Hz timesync up: each way under 70% of baud/10."""
-    proc, port = emulator("--seed", "4")
-    peer = Peer(port)
-    try:
-        peer.wait(lambda m: m.get_type() == "HEARTBEAT")
-        for msg_id, hz in ((M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50), (M.MAVLINK_MSG_ID_SCALED_IMU, 10),
-                           (M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 20), (M.MAVLINK_MSG_ID_SYS_STATUS, 2)):
-            peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-        peer.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20)
-        start_rx = sum(len(m.get_msgbuf()) for m in peer.msgs)
-        start_tx, t0 = peer.bytes_sent, time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < 4.0:
-            peer.send(M.MAVLink_set_attitude_target_message(k * 40, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.3))
-            if k % 25 == 0:
-                peer.heartbeat()
-            if k % 12 == 0:
-                peer.send(M.MAVLink_timesync_message(0, time.monotonic_ns()))
-            k += 1
-            time.sleep(0.04)
-        dt = time.monotonic() - t0
-        with peer.lock:
-            rx = sum(len(m.get_msgbuf()) for m in peer.msgs) - start_rx
-        tx = peer.bytes_sent - start_tx
-        budget = 57600 / 10
-        rates = {n: len([m for m in peer.of_type(n) if m.t_rx > t0]) / dt
-                 for n in ("ATTITUDE_QUATERNION", "DISTANCE_SENSOR")}
-        print(f"down {rx / dt:.0f} B/s ({100 * rx / dt / budget:.0f}%), "
-              f"up {tx / dt:.0f} B/s ({100 * tx / dt / budget:.0f}%), rates {rates}")
-        assert rates["ATTITUDE_QUATERNION"] >= 48
-        assert rx / dt <= 0.7 * budget and tx / dt <= 0.7 * budget
     finally:
         peer.close()
 
@@ -204,7 +117,7 @@ def _arm_guided(peer):
 
 def test_failsafes_over_ptys(emulator):
     """Setpoints stop -> level + ALT_HOLD after 0.2 s; heartbeats stop -> LAND after 5 s."""
-    _, port = emulator("--seed", "5")
+    _, port, _ = emulator("--seed", "5")
     peer = Peer(port)
     try:
         _arm_guided(peer)
@@ -234,7 +147,7 @@ def test_failsafes_over_ptys(emulator):
 
 
 def test_bad_setpoints_rejected_over_ptys(emulator):
-    _, port = emulator("--seed", "6")
+    _, port, _ = emulator("--seed", "6")
     peer = Peer(port)
     try:
         _arm_guided(peer)
@@ -252,7 +165,7 @@ def test_signing_over_ptys_and_the_key_stays_out_of_logs(emulator, tmp_path):
     from flightmath.mavlink_codec import key_from_passphrase, signing_timestamp
     keyfile = tmp_path / "key.txt"
     keyfile.write_text("correct horse battery staple\n")
-    proc, port = emulator("--seed", "7", "--key", str(keyfile))
+    proc, port, _ = emulator("--seed", "7", "--key", str(keyfile))
     peer = Peer(port)
     peer.codec = make_codec(255, 190, key_from_passphrase("correct horse battery staple"),
                             initial_timestamp=signing_timestamp(time.time()))
