@@ -225,16 +225,6 @@ def _terminate(_signum, _frame):
 
 
 def _read_key(path: str) -> bytes:
-    """A key file holds 32 raw bytes, or 64 hex digits, or a passphrase line."""
-    from flightmath.mavlink_codec import key_from_passphrase
+    from flightmath.mavlink_codec import key_from_file_contents
     with open(path, "rb") as f:
-        data = f.read()
-    if len(data) == 32:
-        return data
-    text = data.decode("utf-8", "replace").strip()
-    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
-        return bytes.fromhex(text)
-    if not text:
-        raise ValueError(f"{path}: empty key file")
-    return key_from_passphrase(text)
-
+        return key_from_file_contents(f.read(), path)

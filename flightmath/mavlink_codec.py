@@ -39,6 +39,18 @@ def key_from_passphrase(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
+def key_from_file_contents(data: bytes, name: str = "key file") -> bytes:
+    """A key file holds 32 raw bytes, 64 hex digits, or a passphrase line."""
+    if len(data) == 32:
+        return bytes(data)
+    text = data.decode("utf-8", "replace").strip()
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    if not text:
+        raise ValueError(f"{name}: empty key file")
+    return key_from_passphrase(text)
+
+
 class SigningCodec(MAVLink):
     """pymavlink's codec with signature verification in the spec's order and
     byte-level resynchronisation after a corrupt packet.

@@ -1,24 +1,93 @@
 """``groundstation``: the ground station's command line.
 
-The ground station's parts arrive with their issues: the MAVLink link layer
-(issue 3), the camera and optical-flow pipeline (issue 4), the hover and
-landing controllers and the mission (issue 5), and the calibration tools
-(issue 6).  Until then this command only says so; it flies nothing.
+    groundstation link --connect DEV[,BAUD] [--tlog FILE] [--key FILE] [--params]
+                       [--set NAME=VALUE ...] [--mode NAME] [--duration S]
+        Open the MAVLink link to a vehicle (real APM or ``firmware-sim``),
+        request the telemetry streams the flow pipeline needs, and print the
+        vehicle's state and the link statistics once a second.
+
+The flow pipeline, the hover and landing controllers and the mission
+(``groundstation run`` / ``groundstation sitl``) come with issues 4 and 5.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
+
+
+def _read_key(path: str) -> bytes:
+    from flightmath.mavlink_codec import key_from_file_contents
+    with open(path, "rb") as f:
+        return key_from_file_contents(f.read(), path)
+
+
+def cmd_link(args) -> int:
+    from flightmath.quaternion import to_euler
+    from .link.client import VehicleClient
+    key = _read_key(args.key) if args.key else None
+    with VehicleClient(args.connect, key=key, tlog_path=args.tlog) as gcs:
+        try:
+            state = gcs.wait_heartbeat(timeout_s=args.timeout)
+        except TimeoutError:
+            print(f"groundstation: no heartbeat on {args.connect} within {args.timeout:g} s",
+                  file=sys.stderr)
+            return 2
+        print(f"vehicle: type {state.mav_type}, mode {state.mode_name}, "
+              f"{'armed' if state.armed else 'disarmed'}", flush=True)
+        for name, result in gcs.request_streams().items():
+            if result != 0:
+                print(f"stream {name}: not accepted ({result})", file=sys.stderr)
+        for assignment in args.set or []:
+            name, _, value = assignment.partition("=")
+            got = gcs.set_param(name.strip(), float(value))
+            print(f"param {name.strip()} = {got:g}", flush=True)
+        if args.mode:
+            print(f"mode {args.mode}: result {gcs.set_mode(args.mode)}", flush=True)
+        if args.params:
+            for name, value in gcs.fetch_params().items():
+                print(f"{name:<16} {value:g}")
+        end = None if args.duration is None else time.monotonic() + args.duration
+        while end is None or time.monotonic() < end:
+            time.sleep(1.0)
+            st, now = gcs.vehicle_state, gcs.now_s()
+            att = gcs.attitude_at(now - 0.05) if gcs.timesync_synced else None
+            rpy = "-" if att is None else " ".join(f"{math.degrees(a):6.1f}" for a in to_euler(att[0]))
+            sonar = gcs.latest("DISTANCE_SENSOR")
+            height = "-" if sonar is None else f"{sonar.current_distance / 100:.2f} m"
+            print(f"{st.mode_name:<12} {'ARMED' if st.armed else 'disarmed':<8} rpy {rpy}  "
+                  f"sonar {height}  {gcs.link_report().summary()}", flush=True)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="groundstation", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    link = sub.add_parser("link", help="connect to a vehicle and show its state")
+    link.add_argument("--connect", required=True, metavar="DEV[,BAUD]",
+                      help="serial device (default 57600 baud), tcp:HOST:PORT or udp:HOST:PORT")
+    link.add_argument("--tlog", default=None, help="record every packet (MAVProxy .tlog format)")
+    link.add_argument("--key", default=None, help="MAVLink 2 signing key file")
+    link.add_argument("--params", action="store_true", help="fetch and print all parameters")
+    link.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
+    link.add_argument("--mode", default=None, help="change the flight mode (e.g. GUIDED_NOGPS)")
+    link.add_argument("--duration", type=float, default=None, help="seconds to run (default: forever)")
+    link.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a heartbeat")
+    link.set_defaults(func=cmd_link)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="groundstation", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version="groundstation 0.1.0")
-    parser.parse_args(argv)
-    print("groundstation: no subcommands yet (link, flow and mission come with issues 3-5); "
-          "use `firmware-sim demo` for a flight", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        return 0
+    except (ValueError, TimeoutError, OSError) as exc:
+        print(f"groundstation: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

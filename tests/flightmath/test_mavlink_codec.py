@@ -117,3 +117,13 @@ def test_encode_advances_the_sequence_number():
     data = b"".join(tx.encode(hb) for _ in range(300))
     seqs = [m.get_seq() for m in rx.parse_buffer(data)]
     assert seqs == [k % 256 for k in range(300)]
+
+
+def test_key_file_formats():
+    from flightmath.mavlink_codec import key_from_file_contents
+    raw = bytes(range(32))
+    assert key_from_file_contents(raw) == raw
+    assert key_from_file_contents(raw.hex().encode() + b"\n") == raw
+    assert key_from_file_contents(b"test passphrase\n") == KEY
+    with pytest.raises(ValueError, match="empty key file"):
+        key_from_file_contents(b"  \n", "k.txt")

@@ -199,3 +199,18 @@ def test_signed_session_and_truth_side_channel(emulator, tmp_path):
     assert seen["SIM_STATE"].get_srcComponent() == M.MAV_COMP_ID_USER1
     deck = seen["TRUTH_DECK"]
     assert deck.x == pytest.approx(0.30) and deck.z == pytest.approx(0.0, abs=0.01)
+
+
+def test_groundstation_link_command(emulator):
+    _, _, port = emulator("--seed", "16")
+    out = subprocess.run([sys.executable, "-m", "groundstation.cli", "link", "--connect",
+                          f"{port},57600", "--duration", "2.5", "--set", "ATT_ALPHA=4.0",
+                          "--mode", "ALT_HOLD"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "vehicle: type 2, mode STABILIZE, disarmed"
+    assert "param ATT_ALPHA = 4" in lines and "mode ALT_HOLD: result 0" in lines
+    assert lines[-1].startswith("ALT_HOLD") and "sonar 0.1" in lines[-1] and "loss 0.0%" in lines[-1]
+    bad = subprocess.run([sys.executable, "-m", "groundstation.cli", "link", "--connect",
+                          "/dev/no-such-radio"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "/dev/no-such-radio" in bad.stderr
