@@ -6,8 +6,12 @@
         request the telemetry streams the flow pipeline needs, and print the
         vehicle's state and the link statistics once a second.
 
-The flow pipeline, the hover and landing controllers and the mission
-(``groundstation run`` / ``groundstation sitl``) come with issues 4 and 5.
+    groundstation figure thesis-sim2 [--out DIR] [--k 15] [--w-star 0.2] [--h0 1.5]
+        Thesis simulation 2 (figures 5.5-5.7): the landing law on ideal flow
+        over a still, a sinusoidal and a sum-of-sines platform, as PNG files.
+
+The flow pipeline and the mission (``groundstation run`` / ``groundstation
+sitl``) come with issues 4 and 5.
 """
 from __future__ import annotations
 
@@ -61,6 +65,17 @@ def cmd_link(args) -> int:
     return 0
 
 
+def cmd_figure(args) -> int:
+    import json
+    from pathlib import Path
+    from .figures import thesis_sim2
+    results = thesis_sim2.main(Path(args.out), k=args.k, w_star=args.w_star, h0=args.h0,
+                               seed=args.seed)
+    for r in results:
+        print(json.dumps(r))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="groundstation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -76,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
     link.add_argument("--duration", type=float, default=None, help="seconds to run (default: forever)")
     link.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a heartbeat")
     link.set_defaults(func=cmd_link)
+    fig = sub.add_parser("figure", help="reproduce thesis figures 5.5-5.7 (landing on ideal flow)")
+    fig.add_argument("name", choices=["thesis-sim2"])
+    fig.add_argument("--out", default="figures", help="folder for the PNG files")
+    fig.add_argument("--k", type=float, default=15.0, help="landing gain k of (4.30)")
+    fig.add_argument("--w-star", type=float, default=0.2, help="desired divergence w* (1/s)")
+    fig.add_argument("--h0", type=float, default=1.5, help="initial height above the deck (m)")
+    fig.add_argument("--seed", type=int, default=0, help="seed of the sum-of-sines motion")
+    fig.set_defaults(func=cmd_figure)
     return parser
 
 
