@@ -65,6 +65,10 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)")
     p.add_argument("--truth-udp", type=int, default=None, metavar="PORT",
                    help="send SITL ground truth to 127.0.0.1:PORT (side channel, not the radio)")
+    p.add_argument("--video", type=int, default=None, metavar="PORT",
+                   help="serve the downward camera on 127.0.0.1:PORT (0: any free port)")
+    p.add_argument("--video-latency-ms", type=float, default=0.0,
+                   help="delay of the emulated analog video link + capture")
     radio = p.add_argument_group("emulated radio")
     radio.add_argument("--baud", type=int, default=57600)
     radio.add_argument("--latency-ms", type=float, default=0.0)

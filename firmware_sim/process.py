@@ -22,11 +22,13 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numpy as np
 import serial
 
 from flightmath.mavlink_codec import make_codec, mavlink
 from flightmath.quaternion import to_euler
 
+from .configs import DEFAULT_DIR as DEFAULT_CONFIG_DIR
 from .firmware.endpoint import Endpoint
 from .firmware.param_table import ParamStore
 from .sitl import PilotInput, Sitl
@@ -135,9 +137,30 @@ def open_uart(path: str, baud: int, retries: int = 50) -> serial.Serial:
     raise AssertionError("unreachable")
 
 
+class VideoFeed:
+    """The downward camera on the SITL video link: one exposure every
+    ``loop_rate / frame_rate`` ticks, sent without blocking the loop."""
+
+    def __init__(self, sitl: Sitl, camera_params, scene, port: int, latency_s: float, seed: int):
+        from .links.video import VideoServer
+        from .world.camera import Camera
+        self.camera = Camera(camera_params, scene, np.random.default_rng(seed + 7919))
+        self.server = VideoServer(port=port, latency_s=latency_s)
+        self.every = max(1, round(sitl.firmware.params.loop_rate_hz / camera_params.frame_rate_hz))
+
+    def tick(self, sitl: Sitl) -> None:
+        if sitl.firmware.tick_count % self.every == 0:
+            frame = self.camera.capture(sitl.world)
+            if frame is not None:
+                self.server.send(frame)
+
+    def close(self) -> None:
+        self.server.close()
+
+
 def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOptions,
         tcp: TcpServer | None = None, truth: TruthPublisher | None = None,
-        pilot: PilotInput = BENCH_TRANSMITTER) -> int:
+        pilot: PilotInput = BENCH_TRANSMITTER, video: VideoFeed | None = None) -> int:
     """The 100 Hz loop; returns when ``duration_s`` of simulated time passed or on SIGINT."""
     truth_every = max(1, round(100 / opts.truth_hz)) if truth else 0
     uart_ok = True
@@ -163,6 +186,8 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
                     tcp.send(tx)
             if truth_every and sitl.firmware.tick_count % truth_every == 0:
                 truth.publish(sitl)
+            if video is not None:
+                video.tick(sitl)
             if not uart_ok and sitl.firmware.tick_count % 50 == 0:
                 try:
                     uart.close()
@@ -203,10 +228,21 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
     if tcp:
         print(f"tcp: 127.0.0.1:{tcp.port}", flush=True)
     truth = TruthPublisher(args.truth_udp, endpoint.system_id) if args.truth_udp else None
+    video = None
+    if args.video is not None:
+        from flightmath.camera import CameraParams
+        from flightmath.params import load
+        from .world.camera import SceneParams, load_scene
+        cfg = args.config_dir or DEFAULT_CONFIG_DIR
+        camera_params = load(cfg / "camera.toml", CameraParams)
+        scene = load_scene(cfg / "scene.toml") if (cfg / "scene.toml").exists() else SceneParams()
+        video = VideoFeed(sitl, camera_params, scene, args.video, args.video_latency_ms / 1000.0,
+                          args.seed)
+        print(f"video: 127.0.0.1:{video.server.port}", flush=True)
     opts = ProcessOptions(realtime=not args.lockstep, duration_s=args.duration,
                           truth_udp_port=args.truth_udp, tcp_port=args.tcp)
     try:
-        return run(sitl, endpoint, uart, opts, tcp, truth)
+        return run(sitl, endpoint, uart, opts, tcp, truth, video=video)
     finally:
         st = sitl.clock
         print(f"ticks: {sitl.firmware.tick_count} overruns: {st.overruns}", file=sys.stderr, flush=True)
@@ -218,6 +254,8 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
             tcp.close()
         if truth:
             truth.close()
+        if video:
+            video.close()
 
 
 def _terminate(_signum, _frame):

@@ -1,0 +1,112 @@
+"""Video and telemetry from the emulator process into the flow pipeline:
+frames over the SITL video socket, attitude at each frame's capture time from
+the MAVLink telemetry buffer, exactly the paths the mission will use.  The
+vehicle takes off in ALT_HOLD on an RC override (as the mission does) and the
+flow is compared with the emulator's ground truth side channel."""
+import socket
+import threading
+import time
+
+import numpy as np
+
+from flightmath.camera import CameraParams
+from flightmath.mavlink_codec import make_codec, mavlink as M
+from groundstation.flow.pipeline import FlowPipeline
+from groundstation.link.client import VehicleClient
+from groundstation.video.sources import open_source
+
+
+class TruthListener:
+    """TRUTH_POS / TRUTH_VEL / TRUTH_DECK by sim time (microseconds)."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.codec = make_codec(255, 199)
+        self.rows = {}
+        self.stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self.stop:
+            try:
+                data = self.sock.recv(4096)
+            except OSError:
+                continue
+            for m in self.codec.parse_buffer(data) or []:
+                if m.get_type() == "DEBUG_VECT":
+                    self.rows.setdefault(m.time_usec, {})[m.name] = (m.x, m.y, m.z)
+
+    def at(self, t_s):
+        keys = np.array(sorted(k for k, v in self.rows.items() if len(v) == 3))
+        k = keys[np.argmin(np.abs(keys - t_s * 1e6))]
+        return self.rows[k], abs(k - t_s * 1e6) * 1e-6
+
+    def close(self):
+        self.stop = True
+        self.thread.join(1)
+        self.sock.close()
+
+
+def test_flow_in_flight_matches_truth(emulator):
+    truth = TruthListener()
+    proc, _, port = emulator("--seed", "21", "--video", "0", "--truth-udp", str(truth.port))
+    video = proc.stdout.readline().split()[1]
+    cam = CameraParams()
+    try:
+        with VehicleClient(f"{port},57600") as gcs:
+            gcs.wait_heartbeat(timeout_s=5)
+            gcs.request_streams()
+            override = [1100]
+            stop = threading.Event()
+
+            def rc():   # the override must be refreshed (it expires after 1 s)
+                while not stop.is_set():
+                    gcs.send(M.MAVLink_rc_channels_override_message(1, 1, 0, 0, override[0],
+                                                                    0, 0, 0, 0, 0))
+                    time.sleep(0.2)
+            threading.Thread(target=rc, daemon=True).start()
+            time.sleep(1.3)
+            assert gcs.set_mode("ALT_HOLD") == 0
+            assert gcs.arm() == 0
+            override[0] = 1750                      # climb at ~0.6 m/s
+            time.sleep(1.6)
+            override[0] = 1500                      # hold the sonar height
+            source = open_source(f"sitl:{video}", cam)
+            pipe = FlowPipeline(cam)
+            pairs, t_end = [], time.monotonic() + 4.0
+            while time.monotonic() < t_end:
+                frame = source.read(timeout_s=1.0)
+                if frame is None:
+                    continue
+                att = gcs.attitude_at(frame.t_host_s)
+                if att is None:
+                    continue
+                skew = gcs.host_to_vehicle_s(frame.t_host_s) - frame.t_vehicle_s
+                est = pipe.process(frame.image, frame.t_host_s, att[0])
+                if est is not None:
+                    pairs.append((est, frame.t_vehicle_s - est.dt_s / 2))
+            source.close()
+            stop.set()
+            gcs.disarm(force=True)
+    finally:
+        truth.close()
+    assert abs(skew) < 0.05, skew                  # video and telemetry share one time line
+    valid = [(e, t) for e, t in pairs if e.valid]
+    assert len(valid) >= 0.9 * len(pairs) > 50
+    errs, heights = [], []
+    for est, t in valid:
+        row, gap = truth.at(t)
+        assert gap < 0.03
+        d = -row["TRUTH_POS"][2] - row["TRUTH_DECK"][0]     # camera (at the CoM) to the deck
+        w_true = (np.array(row["TRUTH_VEL"]) - np.array([0, 0, -row["TRUTH_DECK"][1]])) / d
+        errs.append(est.w_ned - w_true)
+        heights.append(d)
+    errs = np.array(errs)
+    rms = np.sqrt((errs ** 2).mean(axis=0))
+    print(f"in flight at {np.mean(heights):.2f} m: flow rms error {rms} 1/s over {len(errs)} frames")
+    assert np.mean(heights) > 0.5                   # it flew
+    assert rms[0] < 0.03 and rms[1] < 0.03 and rms[2] < 0.05
