@@ -20,11 +20,11 @@ from pathlib import Path
 from flightmath.params import ConfigError
 
 
-def _load_all(config_dir: Path | None):
+def _load_all(config_dir: Path | None, world_file: Path | None = None):
     from . import configs
     d = config_dir or configs.DEFAULT_DIR
     return (configs.load_vehicle(d / "vehicle.toml"), configs.load_firmware(d / "firmware.toml"),
-            configs.load_world(d / "world.toml"), configs.load_sensors(d / "sensors.toml"))
+            configs.load_world(world_file or d / "world.toml"), configs.load_sensors(d / "sensors.toml"))
 
 
 def cmd_demo(args) -> int:
@@ -46,7 +46,7 @@ def cmd_demo(args) -> int:
 
 def cmd_serve(args) -> int:
     from .process import serve
-    return serve(args, *_load_all(args.config_dir))
+    return serve(args, *_load_all(args.config_dir, args.world))
 
 
 def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
@@ -56,6 +56,8 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
     p.add_argument("--config-dir", type=Path, default=None,
                    help="folder with vehicle/firmware/world/sensors.toml (default: configs/)")
+    p.add_argument("--world", type=Path, default=None,
+                   help="world TOML (platform motion, start pose) instead of the config folder's")
     p.add_argument("--eeprom", default=None, help="file keeping parameters set over MAVLink")
     p.add_argument("--serial", default=None, metavar="DEV,BAUD",
                    help="run on a real UART (an XBee on the bench) instead of the emulated pair")

@@ -10,7 +10,8 @@ endpoint sends goes to every client too.
 
 Ground truth (SITL only, never used by a controller) goes out on its own
 UDP side channel (``--truth-udp PORT``) as SIM_STATE plus DEBUG_VECT
-"TRUTH_POS", "TRUTH_VEL" and "TRUTH_DECK" from component 25, so it costs the
+"TRUTH_POS", "TRUTH_VEL", "TRUTH_DECK" (deck height, its climb rate, gear
+height above the surface) and "TRUTH_DCEN" (deck centre) from component 25, so it costs the
 radio no bandwidth and cannot be mistaken for telemetry.
 """
 from __future__ import annotations
@@ -115,6 +116,9 @@ class TruthPublisher:
             mavlink.MAVLink_debug_vect_message(b"TRUTH_DECK", t_us, world.platform_height_m(),
                                                float(world.platform.climb_rate_m_s(world.t_s)),
                                                sitl.height_above_surface_m()),
+            mavlink.MAVLink_debug_vect_message(b"TRUTH_DCEN", t_us, *(float(c) for c in
+                                                                    world.platform.centre_ned_m(world.t_s)),
+                                               0.0),
         ]
         data = b"".join(self.codec.encode(m) for m in msgs)
         try:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
 import time
 
@@ -76,6 +77,11 @@ def cmd_figure(args) -> int:
     return 0
 
 
+def cmd_sitl(args) -> int:
+    from . import sitl
+    return sitl.main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="groundstation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -99,6 +105,14 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--h0", type=float, default=1.5, help="initial height above the deck (m)")
     fig.add_argument("--seed", type=int, default=0, help="seed of the sum-of-sines motion")
     fig.set_defaults(func=cmd_figure)
+    sitl = sub.add_parser("sitl", help="fly the mission against firmware-sim in its own process")
+    sitl.add_argument("--scenario", default=str(Path(__file__).resolve().parent.parent
+                                                / "configs" / "scenarios" / "land_static"),
+                      help="scenario folder (world.toml + mission.toml); default land_static")
+    sitl.add_argument("--seed", type=int, default=0)
+    sitl.add_argument("--json", action="store_true", help="print one JSON summary line")
+    sitl.add_argument("--max-time", type=float, default=120.0, help="wall-clock limit (s)")
+    sitl.set_defaults(func=cmd_sitl)
     return parser
 
 

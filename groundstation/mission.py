@@ -52,6 +52,9 @@ class MissionParams:
     takeoff_throttle_us: int = spec(1700, ge=1500, le=1900, unit="us", doc="RC3 override while climbing")
     centre_throttle_us: int = spec(1500, ge=1400, le=1600, unit="us")
     telemetry_timeout_s: float = spec(0.5, gt=0.0, le=5.0, unit="s")
+    invalid_flow_hold_s: float = spec(0.12, ge=0.0, le=5.0, unit="s",
+                                      doc="invalid this long: hold on the sonar (the vehicle's "
+                                          "own setpoint timeout is 0.2 s)")
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
     touchdown_height_m: float = spec(0.22, gt=0.0, le=1.0, unit="m", doc="sonar with the gear down")
     touchdown_hold_s: float = spec(0.5, gt=0.0, le=10.0, unit="s")
@@ -133,9 +136,14 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         return state, [Command("throttle", p.takeoff_throttle_us)]
     elif ph in (Phase.HOVER, Phase.LAND):
         if not obs.flow_valid:
+            since = state.invalid_since_s if state.invalid_since_s is not None else t
+            if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
+                return replace(state, invalid_since_s=since), cmds
             return (_go(state, Phase.HOLD, t, "flow invalid: level on the sonar", resume=ph,
-                        invalid_since_s=t),
+                        invalid_since_s=since),
                     [Command("mode", "ALT_HOLD"), Command("throttle", p.centre_throttle_us)])
+        if state.invalid_since_s is not None:
+            state = replace(state, invalid_since_s=None)
         if not obs.armed:
             return _go(state, Phase.TOUCHDOWN, t, "vehicle disarmed itself"), cmds
         if ph == Phase.HOVER and p.mission == "land" and t - state.since_s >= p.hover_s:

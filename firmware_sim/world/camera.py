@@ -81,7 +81,7 @@ from . import textures
 NEAR_M = 0.01            # near clipping plane for the box geometry
 HORIZON_EPS = 1e-3       # rays with a down component below this miss the planes
 FLOOR_SPAN_M = 8.0       # the floor tile is repeated to span at least this
-BAND_PX = 64             # rows per band of the band-wise warps
+BAND_PX = 64
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ class TruthListener:
                     self.rows.setdefault(m.time_usec, {})[m.name] = (m.x, m.y, m.z)
 
     def at(self, t_s):
-        keys = np.array(sorted(k for k, v in self.rows.items() if len(v) == 3))
+        keys = np.array(sorted(k for k, v in self.rows.items() if len(v) >= 3))
         k = keys[np.argmin(np.abs(keys - t_s * 1e6))]
         return self.rows[k], abs(k - t_s * 1e6) * 1e-6
 

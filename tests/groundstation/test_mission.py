@@ -37,11 +37,13 @@ def test_nominal_land_mission():
 
 def test_invalid_flow_holds_then_lands_or_resumes():
     base = MissionState(phase=Phase.HOVER, since_s=0.0)
-    state, cmds = step(base, Observation(1.0, **GOOD, armed=True, sonar_m=1.0, flow_valid=False), P)
+    state, cmds = step(base, Observation(0.9, **GOOD, armed=True, sonar_m=1.0, flow_valid=False), P)
+    assert state.phase == Phase.HOVER and cmds == []       # one bad frame is ridden out
+    state, cmds = step(state, Observation(1.05, **GOOD, armed=True, sonar_m=1.0, flow_valid=False), P)
     assert state.phase == Phase.HOLD and ("mode", "ALT_HOLD") in [(c.kind, c.value) for c in cmds]
     resumed, cmds = step(state, Observation(2.0, **GOOD, armed=True, sonar_m=1.0, flow_valid=True), P)
     assert resumed.phase == Phase.HOVER and ("flow", "hover") in [(c.kind, c.value) for c in cmds]
-    late, cmds = step(state, Observation(1.0 + P.invalid_flow_land_s, **GOOD, armed=True, sonar_m=1.0), P)
+    late, cmds = step(state, Observation(0.9 + P.invalid_flow_land_s, **GOOD, armed=True, sonar_m=1.0), P)
     assert late.phase == Phase.ABORT and [(c.kind, c.value) for c in cmds] == [("mode", "LAND")]
 
 
