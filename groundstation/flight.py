@@ -115,7 +115,8 @@ class FlightLoop:
         on_flow = self.state.phase in (ms.Phase.HOVER, ms.Phase.LAND) and self.law is not None
         if not on_flow:
             self._send_override()
-        row = {"t": now, "phase": self.state.phase.value, "flow_valid": flow_valid}
+        row = {"t": now, "phase": self.state.phase.value, "flow_valid": flow_valid,
+               "reason": None if est is None else est.reason}
         if on_flow and not flow_valid and self._last_setpoint is not None:
             c.send_attitude_setpoint(*self._last_setpoint)   # ride out a bad frame
         if on_flow and flow_valid:

@@ -151,6 +151,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     summary = summarise(truth.table(), phases, touched, time.monotonic() - start, misses)
     summary["phases"] = [f"{t:.2f} {p}" for t, p in phases]
     summary["mission_log"] = list(loop.state.log)
+    summary["flow_rows"] = loop.log.rows
     return summary
 
 
@@ -162,10 +163,11 @@ def main(args) -> int:
         return 2
     summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json)
     if args.json:
-        print(json.dumps({k: v for k, v in summary.items() if k not in ("mission_log",)}))
+        print(json.dumps({k: v for k, v in summary.items() if k not in ("mission_log", "flow_rows")}))
     else:
         for k, v in summary.items():
-            print(f"{k}: {v}")
+            if k != "flow_rows":
+                print(f"{k}: {v}")
     ok = summary["touched_down"] or (summary["hover_drift_m"] is not None
                                      and MissionParams().mission == "hover")
     return 0 if ok else 1
