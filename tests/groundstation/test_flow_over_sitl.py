@@ -3,56 +3,21 @@ frames over the SITL video socket, attitude at each frame's capture time from
 the MAVLink telemetry buffer, exactly the paths the mission will use.  The
 vehicle takes off in ALT_HOLD on an RC override (as the mission does) and the
 flow is compared with the emulator's ground truth side channel."""
-import socket
 import threading
 import time
 
 import numpy as np
 
 from flightmath.camera import CameraParams
-from flightmath.mavlink_codec import make_codec, mavlink as M
+from flightmath.mavlink_codec import mavlink as M
 from groundstation.flow.pipeline import FlowPipeline
 from groundstation.link.client import VehicleClient
+from groundstation.sitl import TruthRecorder
 from groundstation.video.sources import open_source
 
 
-class TruthListener:
-    """TRUTH_POS / TRUTH_VEL / TRUTH_DECK by sim time (microseconds)."""
-
-    def __init__(self):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
-        self.codec = make_codec(255, 199)
-        self.rows = {}
-        self.stop = False
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while not self.stop:
-            try:
-                data = self.sock.recv(4096)
-            except OSError:
-                continue
-            for m in self.codec.parse_buffer(data) or []:
-                if m.get_type() == "DEBUG_VECT":
-                    self.rows.setdefault(m.time_usec, {})[m.name] = (m.x, m.y, m.z)
-
-    def at(self, t_s):
-        keys = np.array(sorted(k for k, v in self.rows.items() if len(v) >= 3))
-        k = keys[np.argmin(np.abs(keys - t_s * 1e6))]
-        return self.rows[k], abs(k - t_s * 1e6) * 1e-6
-
-    def close(self):
-        self.stop = True
-        self.thread.join(1)
-        self.sock.close()
-
-
 def test_flow_in_flight_matches_truth(emulator):
-    truth = TruthListener()
+    truth = TruthRecorder()
     proc, _, port = emulator("--seed", "21", "--video", "0", "--truth-udp", str(truth.port))
     video = proc.stdout.readline().split()[1]
     cam = CameraParams()
@@ -97,12 +62,13 @@ def test_flow_in_flight_matches_truth(emulator):
     assert abs(skew) < 0.05, skew                  # video and telemetry share one time line
     valid = [(e, t) for e, t in pairs if e.valid]
     assert len(valid) >= 0.9 * len(pairs) > 50
+    table = truth.table()
     errs, heights = [], []
     for est, t in valid:
-        row, gap = truth.at(t)
-        assert gap < 0.03
-        d = -row["TRUTH_POS"][2] - row["TRUTH_DECK"][0]     # camera (at the CoM) to the deck
-        w_true = (np.array(row["TRUTH_VEL"]) - np.array([0, 0, -row["TRUTH_DECK"][1]])) / d
+        k = int(np.argmin(np.abs(table["t"] - t)))
+        assert abs(table["t"][k] - t) < 0.03
+        d = -table["pos"][k, 2] - table["deck"][k, 0]       # camera (at the CoM) to the deck
+        w_true = (table["vel"][k] - np.array([0, 0, -table["deck"][k, 1]])) / d
         errs.append(est.w_ned - w_true)
         heights.append(d)
     errs = np.array(errs)
