@@ -29,7 +29,8 @@ from flightmath.vehicle import Vehicle
 
 from . import mission as ms
 from .control import odometry
-from .control.flow_control import FlowControlState, FlowGains, hover, landing
+from .control.flow_control import (FlowControlState, FlowGains, hover, landing,
+                                   scheduled_landing_gain)
 from .control.thrust_vector import attitude_from_thrust_vector
 from .flow.pipeline import FlowPipeline
 
@@ -116,15 +117,21 @@ class FlightLoop:
         if not on_flow:
             self._send_override()
         row = {"t": now, "phase": self.state.phase.value, "flow_valid": flow_valid,
-               "reason": None if est is None else est.reason}
+               "reason": None if est is None else est.reason,
+               "latency_s": None if frame is None else now - frame.t_host_s}
         if on_flow and not flow_valid and self._last_setpoint is not None:
             c.send_attitude_setpoint(*self._last_setpoint)   # ride out a bad frame
         if on_flow and flow_valid:
             dt = 1.0 / 25.0 if self.last_flow_t is None else min(max(est.t_s - self.last_flow_t, 1e-3), 0.2)
             self.last_flow_t = est.t_s
             m = self.vehicle.mass_kg
-            law = landing if self.law == "land" else hover
-            u, self.ctrl = law(self.ctrl, est.w_ned, dt, m, self.gains, self._sat)
+            if self.law == "land":
+                sonar = c.latest("DISTANCE_SENSOR")
+                h = sonar.current_distance / 100.0 if sonar is not None else math.nan
+                k = scheduled_landing_gain(self.gains, h)
+                u, self.ctrl = landing(self.ctrl, est.w_ned, dt, m, self.gains, self._sat, k_1_s=k)
+            else:
+                u, self.ctrl = hover(self.ctrl, est.w_ned, dt, m, self.gains, self._sat)
             sp = attitude_from_thrust_vector(u, self.yaw_hold, self.max_tilt, 0.1 * m * 9.81,
                                              0.9 * self.vehicle.max_collective_thrust_n)
             self._sat = sp.saturated_axes

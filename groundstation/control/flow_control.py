@@ -20,6 +20,7 @@ stage reports that axis saturated, and its contribution is bounded.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -41,6 +42,8 @@ class FlowGains:
     landing_k_1_s: float = spec(32.0, gt=0.0, le=1000.0, unit="1/s",
                                 doc="k of (4.30): 32 in flight, 15 in thesis simulation 2")
     landing_w_star_1_s: float = spec(0.1, gt=0.0, le=5.0, unit="1/s", doc="w* of (4.30)")
+    landing_pole_1_s: float = spec(2.5, ge=0.0, le=100.0, unit="1/s",
+                                   doc="gain schedule: k(h) = min(k, pole * h); 0 disables")
 
 
 class FlowControlState(NamedTuple):
@@ -64,6 +67,20 @@ def hover(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: Flow
     integral = _integrate(state, w, dt, gains, np.asarray(saturated))
     u = np.asarray(gains.kp_n_s) * w + np.asarray(gains.ki_n) * integral + mass_kg * GRAVITY_M_S2 * E3
     return u, FlowControlState(integral)
+
+
+def scheduled_landing_gain(gains: FlowGains, height_m: float) -> float:
+    """``k(h) = min(k, pole h)``: the descent loop's pole stays put as ``h -> 0``.
+
+    Linearising (4.30) about the constant-divergence descent, ``v' = -k (v/h -
+    w*)`` has its pole at ``-k/h``: it runs away as the vehicle nears the deck,
+    and with the loop's delay (frame period, telemetry, attitude response) it
+    turns oscillatory there, which is what the thesis saw in flight (5.2.3).
+    Scheduling ``k`` with the estimated height keeps the pole at ``-pole``.
+    """
+    if gains.landing_pole_1_s <= 0.0 or not math.isfinite(height_m):
+        return gains.landing_k_1_s
+    return min(gains.landing_k_1_s, gains.landing_pole_1_s * max(height_m, 0.05))
 
 
 def landing(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,

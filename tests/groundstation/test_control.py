@@ -130,3 +130,16 @@ def test_odometry_recovers_height_ratio_and_relative_position():
         odo = odometry.update(odo, tk, wk)
     assert odo.h_ratio == pytest.approx(h[-1] / h[0], rel=1e-9)
     np.testing.assert_allclose(odo.position_over_h0, [vx * 5 / 2.0, vy * 5 / 2.0], rtol=2e-4)
+
+
+def test_scheduled_landing_gain_keeps_the_descent_pole_fixed():
+    """Linearised (4.30): v' = -k (v/h - w*), pole -k/h.  With k = min(k0, p h)
+    the pole is -p below h = k0/p, so it no longer runs away near the deck."""
+    from groundstation.control.flow_control import scheduled_landing_gain
+    gains = FlowGains(landing_k_1_s=32.0, landing_pole_1_s=2.5)
+    for h in (0.2, 0.5, 1.0, 5.0):
+        k = scheduled_landing_gain(gains, h)
+        assert k / h == pytest.approx(2.5)
+    assert scheduled_landing_gain(gains, 20.0) == 32.0
+    assert scheduled_landing_gain(gains, math.nan) == 32.0
+    assert scheduled_landing_gain(FlowGains(landing_pole_1_s=0.0), 0.3) == FlowGains().landing_k_1_s
