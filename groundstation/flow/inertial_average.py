@@ -125,6 +125,48 @@ def cap_estimate(p, p_dot, solid_angle, r_body_to_ned, theta0: float, eta_ned=E3
                     float(lam.max() / lam.min()), float(theta0))
 
 
+def _central(c: np.ndarray, fraction: float = 0.2) -> np.ndarray:
+    """Indices of the points nearest the vertical (largest ``c``)."""
+    k = max(3, int(round(fraction * len(c))))
+    return np.argsort(c)[-k:]
+
+
+def _consensus_start(p, p_dot, c, cp, threshold: float, hypotheses: int = 48) -> np.ndarray:
+    """Initial weights from the best of random minimal fits (RANSAC).
+
+    Near the deck's edge two planes at different distances are in view and
+    their flows disagree; plain reweighting from the all-points fit then lands
+    between them or on the larger one.  Each hypothesis solves the model from 3
+    random points; it is scored first by how many of the most central points
+    (nearest the vertical) it explains, then by how many in all, so that of two
+    planes the one below the vehicle -- the one the sonar sees and the one being
+    landed on -- wins.
+    The generator is seeded, so a frame always gives the same answer.
+    """
+    n = len(p)
+    rng = np.random.default_rng(n)
+    central = _central(c)
+    # Half the hypotheses from anywhere, half from the central points only, so
+    # a small plane under the vehicle is sampled cleanly as often as a big one.
+    anywhere = np.argsort(rng.random((hypotheses // 2, n)), axis=1)[:, :3]
+    near = central[np.argsort(rng.random((hypotheses - hypotheses // 2, len(central))), axis=1)[:, :3]]
+    idx = np.vstack([anywhere, near])                                  # (H, 3) distinct
+    pp, cc, pd = p[idx], c[idx], p_dot[idx]                            # (H, 3, 3), (H, 3), (H, 3, 3)
+    # The 3x3 normal equations of each hypothesis, all solved in one call (as _solve_weighted).
+    c2 = cc * cc
+    m = np.eye(3) * c2.sum(axis=1)[:, None, None] - np.einsum("hk,hki,hkj->hij", c2, pp, pp)
+    rhs = -np.einsum("hk,hki->hi", cc, pd)
+    good = np.abs(np.linalg.det(m)) > 1e-12
+    if not good.any():
+        return np.ones(n)
+    w = np.linalg.solve(m[good], rhs[good][..., None])[..., 0]          # (G, 3)
+    res = p_dot[None] + c[None, :, None] * w[:, None, :] - cp[None] * (w @ p.T)[..., None]
+    ok = np.einsum("gij,gij->gi", res, res) <= threshold * threshold    # (G, N)
+    score = ok[:, central].sum(axis=1) * (n + 1) + ok.sum(axis=1)     # the centre first
+    best = ok[int(np.argmax(score))]
+    return np.ones(n) if best.sum() < 3 else best.astype(float)
+
+
 def lsq_estimate(p, p_dot, r_body_to_ned, *, scale: float, inlier_threshold: float,
                  iterations: int = 8, eta_ned=E3, tolerance: float = 1e-6) -> Solution:
     """Estimator 2: robust (Huber IRLS) least squares of the point model (module docstring).
@@ -141,7 +183,38 @@ def lsq_estimate(p, p_dot, r_body_to_ned, *, scale: float, inlier_threshold: flo
     n_b = r.T @ np.asarray(eta_ned, dtype=float)
     c = p @ n_b
     cp = p * c[:, None]
-    a = np.ones(len(p))
+    try:
+        solution = _irls(p, p_dot, r, c, cp, np.ones(len(p)), scale, inlier_threshold,
+                         iterations, tolerance)
+        central_ok = solution.inliers[_central(c)].mean()
+        if solution.inliers.mean() >= 0.75 and central_ok >= 0.5:
+            return solution
+    except ValueError:
+        solution = None
+    # Many outliers: perhaps two planes in view (the deck's edge).  Start again
+    # from the best consensus set, which favours the plane below the vehicle.
+    # Refine it with hard inlier sets (Huber weights would let the larger plane
+    # pull the fit back over), as LO-RANSAC does.
+    inliers = _consensus_start(p, p_dot, c, cp, inlier_threshold) > 0
+    try:
+        for _ in range(3):
+            if inliers.sum() < 3:
+                raise ValueError(f"only {int(inliers.sum())} inliers")
+            w_b, m = _solve_weighted(p[inliers], p_dot[inliers], c[inliers], np.ones(int(inliers.sum())))
+            res = p_dot + np.outer(c, w_b) - cp * (p @ w_b)[:, None]
+            norms = np.sqrt(np.einsum("ij,ij->i", res, res))
+            inliers = norms <= inlier_threshold
+        ev = np.linalg.eigvalsh(m)
+    except (ValueError, np.linalg.LinAlgError):
+        if solution is None:
+            raise ValueError("no consistent motion among the tracked points") from None
+        return solution
+    return Solution(r @ w_b, w_b, inliers, float(np.sqrt(np.mean(norms[inliers] ** 2))),
+                    float(ev[-1] / max(ev[0], 1e-300)))
+
+
+def _irls(p, p_dot, r, c, cp, a, scale, inlier_threshold, iterations, tolerance) -> Solution:
+    """Huber reweighting from initial weights ``a``, then a plain fit on the inliers."""
     w_b = None
 
     def residual_norms(w):

@@ -49,7 +49,8 @@ class FlowParams:
     inlier_threshold_px: float = spec(1.0, gt=0.0, le=50.0, unit="px")
     irls_iterations: int = spec(8, ge=1, le=50)
     min_inliers: int = spec(30, ge=3, le=5000)
-    min_inlier_fraction: float = spec(0.5, ge=0.0, le=1.0)
+    min_inlier_fraction: float = spec(0.25, ge=0.0, le=1.0,
+                                      doc="low enough for a deck edge in view: the plane below wins")
     max_residual_px: float = spec(0.5, gt=0.0, le=50.0, unit="px")
     min_texture: float = spec(2.5, ge=0.0, le=255.0,
                               doc="preprocess.texture_strength; sensor noise of 8 grey "

@@ -315,3 +315,23 @@ def test_cap_outside_the_view_has_no_extent():
     sphere = SphereCamera.from_camera(CameraParams())
     n_b = Rotation.from_euler("y", 0.5).inv().apply(E3)     # 29 deg pitch: centre off the image
     assert sphere.max_cap_half_angle(n_b) == 0.0
+
+
+def test_lsq_takes_the_plane_below_when_the_deck_edge_is_in_view():
+    """Two planes in view: the deck (1.0 m below) under the centre of the image,
+    the floor (1.3 m below) around it on the outside -- the majority of points.
+    The consensus restart finds the deck's flow, the one the sonar also sees."""
+    from groundstation.flow.inertial_average import lsq_estimate
+    rng = np.random.default_rng(7)
+    v = np.array([0.4, -0.2, 0.1])
+    # Rays within 25 deg of straight down (body = NED, level).
+    theta = np.arccos(rng.uniform(np.cos(np.radians(25)), 1.0, 300))
+    phi = rng.uniform(0, 2 * np.pi, 300)
+    p = np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    on_deck = theta < np.radians(13)               # ~27% of the points
+    d = np.where(on_deck, 1.0, 1.3)
+    cos_t = p[:, 2]
+    p_dot = -(cos_t / d)[:, None] * (v - (p @ v)[:, None] * p)   # (2.37), no rotation
+    sol = lsq_estimate(p, p_dot, np.eye(3), scale=0.003, inlier_threshold=0.01)
+    np.testing.assert_allclose(sol.w_ned, v / 1.0, rtol=0.02)
+    assert sol.inliers[on_deck].mean() > 0.95 and sol.inliers[~on_deck].mean() < 0.1
