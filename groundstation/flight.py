@@ -19,6 +19,7 @@ loop reads no other clock than the client's.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,7 @@ class FlightLoop:
         self.log = FlightLog()
         self.operator: str | None = None   # set from another thread (keyboard)
         self._last_setpoint = None
+        self.attitude_lag_s = 0.0   # the gyro filter delay could be compensated here (issue 5)
         self._sat = (False, False, False)
 
     def _observe(self, now: float, flow_valid: bool) -> ms.Observation:
@@ -106,9 +108,24 @@ class FlightLoop:
         now = c.now_s()
         est = None
         if frame is not None and c.timesync_synced:
-            att = c.attitude_at(frame.t_host_s)
+            # A frame stamped in vehicle time (SITL) is matched to telemetry in
+            # that time directly; a capture card's frame goes through TIMESYNC.
+            # The vehicle's attitude estimate lags the airframe by its gyro
+            # filtering (MPU6000 DLPF group delay + the loop's sample averaging),
+            # so the estimate that describes the frame is the one reported later.
+            lag = self.attitude_lag_s
+            att = None
+            for _ in range(8):   # telemetry for that instant may still be on the radio
+                if frame.t_vehicle_s is not None:
+                    t_frame = frame.t_vehicle_s
+                    att = c.attitude_at_vehicle_s(t_frame + lag)
+                else:
+                    t_frame, att = frame.t_host_s, c.attitude_at(frame.t_host_s + lag)
+                if att is not None:
+                    break
+                time.sleep(0.01)
             if att is not None:
-                est = self.pipeline.process(frame.image, frame.t_host_s, att[0])
+                est = self.pipeline.process(frame.image, t_frame, att[0])
         flow_valid = bool(est is not None and est.valid)
         self.state, cmds = ms.step(self.state, self._observe(now, flow_valid), self.params)
         for cmd in cmds:

@@ -473,6 +473,12 @@ class VehicleClient:
         with self._cond:
             return self._telemetry.attitude_at(t_host_s)
 
+    def attitude_at_vehicle_s(self, t_vehicle_s: float):
+        """``(q, omega_rad_s)`` at a vehicle boot time (frames that carry one,
+        as the SITL video does, need no clock mapping at all)."""
+        with self._cond:
+            return self._telemetry.at_vehicle_time(t_vehicle_s)
+
     def attitude_increment(self, t0_host_s: float, t1_host_s: float):
         with self._cond:
             return self._telemetry.attitude_increment(t0_host_s, t1_host_s)
