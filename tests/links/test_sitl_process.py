@@ -96,13 +96,20 @@ def test_heartbeat_both_ways_mode_change_and_arm_over_ptys(emulator):
 
 
 def test_refused_arm_reason_over_ptys(emulator):
+    """STABILIZE needs the throttle low to arm: with the throttle overridden high
+    the arm is refused, with the reason in the ACK and in a STATUSTEXT."""
     _, port, _ = emulator("--seed", "2")
     peer = Peer(port)
     try:
-        ack = peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)   # during boot gyro calibration
-        assert ack.result == M.MAV_RESULT_DENIED and ack.result_param2 == 1
+        peer.wait(lambda m: m.get_type() == "HEARTBEAT")     # the link is up
+        time.sleep(1.2)                                      # boot gyro calibration
+        for _ in range(3):
+            peer.send(M.MAVLink_rc_channels_override_message(1, 1, 0, 0, 1700, 0, 0, 0, 0, 0))
+            time.sleep(0.05)
+        ack = peer.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == M.MAV_RESULT_DENIED and ack.result_param2 == 6
         text = peer.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("Arm:"))
-        assert "gyro calibration" in text.text
+        assert "throttle not low" in text.text
     finally:
         peer.close()
 
