@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightmath.mavlink_codec import mavlink
-from flightmath.quaternion import to_euler
+from flightmath.quaternion import mul, to_euler
 from flightmath.vehicle import Vehicle
 
 from . import mission as ms
@@ -34,6 +34,7 @@ from .control.flow_control import (FlowControlState, FlowGains, hover, landing,
                                    scheduled_landing_gain)
 from .control.thrust_vector import attitude_from_thrust_vector
 from .flow.pipeline import FlowPipeline
+from .link.telemetry import slerp
 
 
 @dataclass
@@ -58,6 +59,8 @@ class FlightLoop:
         self.log = FlightLog()
         self.operator: str | None = None   # set from another thread (keyboard)
         self._last_setpoint = None
+        self._q_flow = None
+        self._t_flow = None
         self.attitude_lag_s = 0.0   # the gyro filter delay could be compensated here (issue 5)
         self._sat = (False, False, False)
 
@@ -95,6 +98,24 @@ class FlightLoop:
         except TimeoutError:
             pass   # the mission retries where it matters (arming); others show in the log
 
+    def _flow_attitude(self, t_frame: float, q_observer) -> np.ndarray:
+        """The attitude handed to the flow pipeline at a frame.
+
+        Frame to frame it moves by the rotation integrated from the reported
+        body rates only (see ``AttitudeBuffer.rate_increment``); it is pulled
+        gently toward the observer's attitude (2% a frame, ~2 s) so its tilt,
+        which sets the plane normal, cannot drift.
+        """
+        dq = None
+        if self._q_flow is not None and self._t_flow is not None:
+            dq = self.client.rate_increment_vehicle_s(self._t_flow, t_frame)
+        if dq is None:
+            q = np.asarray(q_observer, dtype=float)
+        else:
+            q = slerp(mul(self._q_flow, dq), q_observer, 0.02)
+        self._q_flow, self._t_flow = q, t_frame
+        return q
+
     def _send_override(self) -> None:
         if self.throttle_us is not None:
             self.client.send(mavlink.MAVLink_rc_channels_override_message(
@@ -114,18 +135,16 @@ class FlightLoop:
             # filtering (MPU6000 DLPF group delay + the loop's sample averaging),
             # so the estimate that describes the frame is the one reported later.
             lag = self.attitude_lag_s
+            t_frame = (frame.t_vehicle_s if frame.t_vehicle_s is not None
+                       else c.host_to_vehicle_s(frame.t_host_s))
             att = None
             for _ in range(8):   # telemetry for that instant may still be on the radio
-                if frame.t_vehicle_s is not None:
-                    t_frame = frame.t_vehicle_s
-                    att = c.attitude_at_vehicle_s(t_frame + lag)
-                else:
-                    t_frame, att = frame.t_host_s, c.attitude_at(frame.t_host_s + lag)
+                att = c.attitude_at_vehicle_s(t_frame + lag)
                 if att is not None:
                     break
                 time.sleep(0.01)
             if att is not None:
-                est = self.pipeline.process(frame.image, t_frame, att[0])
+                est = self.pipeline.process(frame.image, t_frame, self._flow_attitude(t_frame, att[0]))
         flow_valid = bool(est is not None and est.valid)
         self.state, cmds = ms.step(self.state, self._observe(now, flow_valid), self.params)
         for cmd in cmds:

@@ -479,6 +479,11 @@ class VehicleClient:
         with self._cond:
             return self._telemetry.at_vehicle_time(t_vehicle_s)
 
+    def rate_increment_vehicle_s(self, t0_vehicle_s: float, t1_vehicle_s: float):
+        """Body rotation between two vehicle times from the reported rates alone."""
+        with self._cond:
+            return self._telemetry.rate_increment(t0_vehicle_s, t1_vehicle_s)
+
     def attitude_increment(self, t0_host_s: float, t1_host_s: float):
         with self._cond:
             return self._telemetry.attitude_increment(t0_host_s, t1_host_s)

@@ -124,6 +124,32 @@ class AttitudeBuffer:
         u = (t_vehicle_s - t0) / (t1 - t0)
         return slerp(q[k - 1], q[k], u), (1.0 - u) * w[k - 1] + u * w[k]
 
+    def rate_increment(self, t0_vehicle_s: float, t1_vehicle_s: float):
+        """The body rotation from ``t0`` to ``t1`` integrated from the reported
+        body rates alone (``q(t0)^-1 (x) q(t1)`` of a gyro-only attitude), or None.
+
+        Differencing the reported attitudes instead would carry the observer's
+        accelerometer correction, which in accelerated flight is a spurious
+        rotation of ~k1 a/g rad/s: several pixels per frame of false flow.
+        The rate is taken piecewise linear between samples and each piece is
+        integrated with the exact exponential at its midpoint rate.
+        """
+        if not len(self) or t1_vehicle_s < t0_vehicle_s:
+            return None
+        t, _, w = self._view()
+        if t0_vehicle_s < t[0] or t1_vehicle_s > t[-1] + self.hold_s:
+            return None
+        cuts = np.concatenate([[t0_vehicle_s], t[(t > t0_vehicle_s) & (t < t1_vehicle_s)],
+                               [t1_vehicle_s]])
+        dq = np.array([1.0, 0.0, 0.0, 0.0])
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            if b > a:
+                mid = 0.5 * (a + b)
+                k = int(np.clip(np.searchsorted(t, mid), 1, len(t) - 1))
+                u = min(max((mid - t[k - 1]) / max(t[k] - t[k - 1], 1e-9), 0.0), 1.0)
+                dq = quat.integrate(dq, (1.0 - u) * w[k - 1] + u * w[k], b - a)
+        return dq
+
     def attitude_at(self, t_host_s: float):
         """``(q, omega)`` at a host-clock instant, or None (no sync yet, or outside the span)."""
         if self.timesync is None or not self.timesync.synced:

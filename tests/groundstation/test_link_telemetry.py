@@ -130,3 +130,28 @@ def test_host_time_maps_through_timesync_and_increments_match_scipy():
     assert angle_between(dq, ref_dq) < 1e-6
     assert buf.attitude_at(t_ms[0] / 1000.0 - offset - 0.1) is None
     assert AttitudeBuffer(TimeSync()).attitude_at(0.0) is None       # not synced yet
+
+
+def test_rate_increment_integrates_the_rates_not_the_attitudes():
+    """The reported attitudes carry an observer correction the rates do not: the
+    increment must follow the rates.  Oracle: scipy's Rotation of a known
+    piecewise-linear rate profile."""
+    from scipy.spatial.transform import Rotation
+    from groundstation.link.telemetry import AttitudeBuffer
+    buf = AttitudeBuffer(None, capacity=64)
+    t = np.arange(0.0, 0.5, 0.02)
+    omega = np.column_stack([np.sin(3 * t), 0.5 * np.cos(2 * t), 0.2 + 0 * t])
+    for k, tk in enumerate(t):
+        # Attitudes deliberately wrong (a fixed tilt): only the rates may matter.
+        buf.add(tk, (0.9, 0.1, 0.3, 0.3), omega[k])
+    dq = buf.rate_increment(0.05, 0.33)
+    # Oracle: fine Euler-free integration of the same piecewise-linear rate with scipy.
+    ts = np.linspace(0.05, 0.33, 20001)
+    w_fine = np.column_stack([np.interp(ts, t, omega[:, i]) for i in range(3)])
+    r = Rotation.identity()
+    for a, b, wa, wb in zip(ts[:-1], ts[1:], w_fine[:-1], w_fine[1:]):
+        r = r * Rotation.from_rotvec(0.5 * (wa + wb) * (b - a))
+    got = Rotation.from_quat(dq, scalar_first=True)
+    # One midpoint exponential per 20 ms piece: coning error ~1e-5 rad (0.01 px).
+    assert (r.inv() * got).magnitude() < 5e-5
+    assert buf.rate_increment(0.33, 0.05) is None and buf.rate_increment(-1.0, 0.1) is None
