@@ -32,7 +32,7 @@ def cmd_demo(args) -> int:
     vehicle, firmware, world, sensors = _load_all(args.config_dir)
     sitl = Sitl(vehicle, firmware, world, sensors, seed=args.seed, realtime=args.realtime)
     result = sitl.run(demo_script(hover_s=args.hover_s))
-    summary = summarise(result, sitl.tick_s)
+    summary = summarise(result)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -42,11 +42,8 @@ BENCH_TRANSMITTER = PilotInput(roll=0.0, pitch=0.0, throttle=0.0, yaw=0.0, mode_
 
 @dataclass
 class ProcessOptions:
-    realtime: bool = True
     duration_s: float | None = None
-    truth_udp_port: int | None = None
     truth_hz: int = 25
-    tcp_port: int | None = None
 
 
 class TcpServer:
@@ -243,8 +240,7 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
         video = VideoFeed(sitl, camera_params, scene, args.video, args.video_latency_ms / 1000.0,
                           args.seed)
         print(f"video: 127.0.0.1:{video.server.port}", flush=True)
-    opts = ProcessOptions(realtime=not args.lockstep, duration_s=args.duration,
-                          truth_udp_port=args.truth_udp, tcp_port=args.tcp)
+    opts = ProcessOptions(duration_s=args.duration)
     try:
         return run(sitl, endpoint, uart, opts, tcp, truth, video=video)
     finally:

@@ -168,7 +168,7 @@ def demo_script(hover_s: float = 10.0) -> list[Segment]:
     ]
 
 
-def summarise(result: RunResult, tick_s: float) -> dict:
+def summarise(result: RunResult) -> dict:
     recs = result.records
     hover = [r for r in recs if r.label == "hover"]
     land = [r for r in recs if r.label == "land"]

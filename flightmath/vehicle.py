@@ -17,10 +17,7 @@ from .params import spec
 
 GRAVITY_M_S2 = 9.81  # the thesis's value (Table 2.1)
 
-# Rotor positions in FRD and spin signs (+1: spin vector along +z body, i.e.
-# clockwise seen from above).
-ROTOR_POSITIONS_UNIT = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0],
-                                 [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+# Rotor spin signs (+1: spin vector along +z body, i.e. clockwise seen from above).
 ROTOR_SPIN = np.array([-1.0, 1.0, -1.0, 1.0])
 
 

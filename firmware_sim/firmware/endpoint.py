@@ -24,7 +24,7 @@ from flightmath.quaternion import to_euler
 from firmware_sim import hal
 
 from . import param_table
-from .config import MODE_GUIDED_NOGPS, MODE_NAMES
+from .config import MODE_GUIDED_NOGPS
 from .loop import Firmware
 from .param_table import ParamStore
 
@@ -325,6 +325,3 @@ class Endpoint:
         # The APM has no real-time clock and no GPS here: Unix time unknown (0).
         return M.MAVLink_system_time_message(0, self._boot_ms())
 
-
-def mode_name(mode: int) -> str:
-    return MODE_NAMES.get(mode, str(mode))

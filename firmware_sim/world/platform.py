@@ -121,6 +121,3 @@ class Platform:
             out[:, PLAT_VX], out[:, PLAT_VY] = p.velocity_ned_m_s
         out[:, PLAT_HALF] = p.half_size_m
         return out
-
-    def is_static(self) -> bool:
-        return self.params.motion == "static"

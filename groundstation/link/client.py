@@ -57,19 +57,12 @@ DEFAULT_STREAM_RATES_HZ = {
     "SCALED_IMU": 10.0,            # raw accel/gyro/mag for monitoring
     "SYS_STATUS": 1.0,             # battery, sensor health
 }
-SETPOINT_RATE_HZ = 25.0
-
 PARAM_INDEX_NONE = 65535  # PARAM_VALUE answering a PARAM_SET carries index -1
 
 
 def command_name(command: int) -> str:
     entry = mavlink.enums["MAV_CMD"].get(command)
     return f"{entry.name} ({command})" if entry is not None else f"MAV_CMD {command}"
-
-
-def result_name(result: int) -> str:
-    entry = mavlink.enums["MAV_RESULT"].get(result)
-    return entry.name if entry is not None else str(result)
 
 
 def message_id(msg: int | str) -> int:
@@ -82,13 +75,6 @@ def message_id(msg: int | str) -> int:
     if msg not in mavlink.mavlink_map:
         raise ValueError(f"unknown MAVLink message id {msg}")
     return int(msg)
-
-
-def wire_bytes_per_s(rates_hz: dict, signed: bool = False) -> float:
-    """Upper bound of the link load of messages at rates (full MAVLink 2 frames)."""
-    overhead = 12 + (13 if signed else 0)
-    return sum(hz * (overhead + mavlink.mavlink_map[message_id(m)].unpacker.size)
-               for m, hz in rates_hz.items())
 
 
 def _next_deadline(deadline: float, period: float, now: float) -> float:

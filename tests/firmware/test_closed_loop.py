@@ -47,7 +47,7 @@ def test_demo_flight_takes_off_holds_height_lands_and_disarms(cfg):
     wide = dataclasses.replace(world, platform=dataclasses.replace(world.platform, half_size_m=10.0))
     sitl = Sitl(vehicle, fw, wide, sensors, seed=3)
     result = sitl.run(demo_script(hover_s=6.0))
-    s = summarise(result, sitl.tick_s)
+    s = summarise(result)
     hover = [r for r in result.records if r.label == "hover"]
     assert "Arming motors" in s["messages"] and "Landed: disarming" in s["messages"]
     assert s["disarmed_at_end"] and s["final_mode"] == "LAND"
