@@ -168,7 +168,8 @@ def main(args) -> int:
         for k, v in summary.items():
             if k != "flow_rows":
                 print(f"{k}: {v}")
-    ok = summary["touched_down"] or (summary["hover_drift_m"] is not None
-                                     and MissionParams().mission == "hover")
+    # The scenario's own mission decides what success is (not the schema default).
+    hover_only = load(scenario / "mission.toml", MissionParams).mission == "hover"
+    ok = summary["touched_down"] or (hover_only and summary["hover_drift_m"] is not None)
     return 0 if ok else 1
 
