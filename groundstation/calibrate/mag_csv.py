@@ -1,0 +1,61 @@
+"""Magnetometer samples as CSV, as the thesis logged them (3.2.2): ``mx,my,mz`` in gauss.
+
+One header line ``mx,my,mz``, then one reading per line.  Reading is strict:
+a line with the wrong number of columns, a value that is not a number, or a
+NaN/inf is refused with the file and line number, so a truncated or mangled
+log never turns silently into a calibration.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .mag import CalibrationError
+from .toml_out import atomic_write_text
+
+HEADER = "mx,my,mz"
+
+
+class SampleFileError(CalibrationError):
+    """A sample file is malformed; the message names the file and the line."""
+
+
+def read_samples(path) -> np.ndarray:
+    """``(N, 3)`` readings in gauss from a CSV file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SampleFileError(f"{path}: file not found") from None
+    except UnicodeDecodeError as exc:
+        raise SampleFileError(f"{path}: not a text file ({exc})") from None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if lineno == 1 and [c.lower() for c in cells] == HEADER.split(","):
+            continue
+        if len(cells) != 3:
+            raise SampleFileError(f"{path}: line {lineno}: expected 3 columns (mx,my,mz), "
+                                  f"got {len(cells)}: {line[:60]!r}")
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            raise SampleFileError(f"{path}: line {lineno}: not a number: {line[:60]!r}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise SampleFileError(f"{path}: line {lineno}: not a finite number: {line[:60]!r}")
+        rows.append(values)
+    if not rows:
+        raise SampleFileError(f"{path}: no samples")
+    return np.array(rows, dtype=float)
+
+
+def write_samples(path, samples) -> None:
+    """Write readings atomically (a crash never leaves half a file)."""
+    m = np.asarray(samples, dtype=float).reshape(-1, 3)
+    body = "\n".join(f"{x:.6f},{y:.6f},{z:.6f}" for x, y, z in m)
+    atomic_write_text(path, f"{HEADER}\n{body}\n")
