@@ -4,6 +4,9 @@
         The emulator on the emulated XBee pair (two pseudo-terminals): prints
         ``link: /dev/pts/N`` (the ground station's end) once ready, then runs
         the firmware at 100 Hz in real time until interrupted or --duration.
+        ``--firmware FILE`` flies another firmware TOML (e.g. a calibration
+        written by ``groundstation calibrate``); ``--tumble`` has a scripted
+        hand turn the disarmed vehicle about all axes (magnetometer calibration).
     firmware-sim demo [--seed N] [--realtime] [--hover-s S] [--json]
         The emulator's own demo flight (no ground station): arm on the sticks,
         take off in ALT_HOLD to about 1 m on the sonar, hover, LAND, disarm.
@@ -20,10 +23,12 @@ from pathlib import Path
 from flightmath.params import ConfigError
 
 
-def _load_all(config_dir: Path | None, world_file: Path | None = None):
+def _load_all(config_dir: Path | None, world_file: Path | None = None,
+              firmware_file: Path | None = None):
     from . import configs
     d = config_dir or configs.DEFAULT_DIR
-    return (configs.load_vehicle(d / "vehicle.toml"), configs.load_firmware(d / "firmware.toml"),
+    return (configs.load_vehicle(d / "vehicle.toml"),
+            configs.load_firmware(firmware_file or d / "firmware.toml"),
             configs.load_world(world_file or d / "world.toml"), configs.load_sensors(d / "sensors.toml"))
 
 
@@ -46,18 +51,31 @@ def cmd_demo(args) -> int:
 
 def cmd_serve(args) -> int:
     from .process import serve
-    return serve(args, *_load_all(args.config_dir, args.world))
+    return serve(args, *_load_all(args.config_dir, args.world, args.firmware))
 
 
 def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0, help="seed of sensor noise and radio faults")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of sensor noise, radio faults and video; added to the world's "
+                        "sum-of-sines platform seed")
     p.add_argument("--lockstep", action="store_true",
-                   help="do not pace ticks to the wall clock (run as fast as possible)")
+                   help="the ground station paces the simulation through the video link "
+                        "(needs --video): as fast as both can go, the same run every time")
+    p.add_argument("--compute-ms", type=float, default=10.0,
+                   help="lockstep: simulated time the ground station takes per frame")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated s")
     p.add_argument("--config-dir", type=Path, default=None,
                    help="folder with vehicle/firmware/world/sensors.toml (default: configs/)")
     p.add_argument("--world", type=Path, default=None,
                    help="world TOML (platform motion, start pose) instead of the config folder's")
+    p.add_argument("--firmware", type=Path, default=None,
+                   help="firmware TOML instead of the config folder's (e.g. one written by "
+                        "`groundstation calibrate mag|rc --out`)")
+    p.add_argument("--tumble", action="store_true",
+                   help="a scripted hand holds the vehicle up and turns it about all axes "
+                        "(stands in for the magnetometer calibration's hand rotation)")
+    p.add_argument("--tumble-start", type=float, default=2.0, metavar="S",
+                   help="simulated time the tumble starts (after the gyro calibration)")
     p.add_argument("--eeprom", default=None, help="file keeping parameters set over MAVLink")
     p.add_argument("--serial", default=None, metavar="DEV,BAUD",
                    help="run on a real UART (an XBee on the bench) instead of the emulated pair")

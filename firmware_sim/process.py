@@ -16,6 +16,7 @@ radio no bandwidth and cannot be mistaken for telemetry.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import socket
@@ -161,8 +162,12 @@ class VideoFeed:
 
 def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOptions,
         tcp: TcpServer | None = None, truth: TruthPublisher | None = None,
-        pilot: PilotInput = BENCH_TRANSMITTER, video: VideoFeed | None = None) -> int:
-    """The 100 Hz loop; returns when ``duration_s`` of simulated time passed or on SIGINT."""
+        pilot: PilotInput = BENCH_TRANSMITTER, video: VideoFeed | None = None,
+        hand=None) -> int:
+    """The 100 Hz loop; returns when ``duration_s`` of simulated time passed or on SIGINT.
+
+    ``hand`` (e.g. :class:`firmware_sim.tumble.HandTumble`) may move the
+    vehicle before each tick, as a person holding it would."""
     truth_every = max(1, round(100 / opts.truth_hz)) if truth else 0
     uart_ok = True
     sitl.clock.restart()
@@ -176,6 +181,8 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
                     uart_ok = False   # the radio went away; keep flying, retry below
             if tcp is not None:
                 rx += tcp.poll()
+            if hand is not None:
+                hand.apply(sitl.world)
             tx = sitl.step(pilot, rx)
             if tx:
                 if uart_ok:
@@ -201,18 +208,40 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
     return 0
 
 
+def make_sitl(args, vehicle, fw_params, world, sensors, realtime: bool) -> tuple[Sitl, Endpoint]:
+    """World + firmware with its MAVLink endpoint and parameter store, as ``args`` say."""
+    key = _read_key(args.key) if args.key else None
+    # One --seed draws a whole run: the sum-of-sines deck motion too.
+    world = dataclasses.replace(world, platform=dataclasses.replace(
+        world.platform, seed=world.platform.seed + args.seed))
+    store = ParamStore.open(fw_params, args.eeprom)
+    sitl = Sitl(vehicle, store.params, world, sensors, seed=args.seed, realtime=realtime)
+    endpoint = Endpoint(sitl.firmware, store, key=key,
+                        signing_timestamp=int((time.time() - 1420070400) * 1e5))
+    sitl.attach_endpoint(endpoint)
+    return sitl, endpoint
+
+
+def load_camera(args):
+    """The camera calibration and the scene from the config folder."""
+    from flightmath.camera import CameraParams
+    from flightmath.params import load
+    from .world.camera import SceneParams, load_scene
+    cfg = args.config_dir or DEFAULT_CONFIG_DIR
+    scene = load_scene(cfg / "scene.toml") if (cfg / "scene.toml").exists() else SceneParams()
+    return load(cfg / "camera.toml", CameraParams), scene
+
+
 def serve(args, vehicle, fw_params, world, sensors) -> int:
     """``firmware-sim`` without a subcommand: the emulator on a radio link."""
     from .links.radio import RadioLink, RadioParams
     # SIGTERM (how tests and supervisors stop us) unwinds like Ctrl-C, so the
     # radio's ptys and temporary folder are cleaned up.
     signal.signal(signal.SIGTERM, _terminate)
-    key = _read_key(args.key) if args.key else None
-    store = ParamStore.open(fw_params, args.eeprom)
-    sitl = Sitl(vehicle, store.params, world, sensors, seed=args.seed, realtime=not args.lockstep)
-    endpoint = Endpoint(sitl.firmware, store, key=key,
-                        signing_timestamp=int((time.time() - 1420070400) * 1e5))
-    sitl.attach_endpoint(endpoint)
+    if args.lockstep:
+        from .lockstep import serve as serve_lockstep
+        return serve_lockstep(args, vehicle, fw_params, world, sensors)
+    sitl, endpoint = make_sitl(args, vehicle, fw_params, world, sensors, realtime=True)
     link = None
     if args.serial:
         dev, _, baud = args.serial.partition(",")
@@ -231,18 +260,18 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
     truth = TruthPublisher(args.truth_udp, endpoint.system_id) if args.truth_udp else None
     video = None
     if args.video is not None:
-        from flightmath.camera import CameraParams
-        from flightmath.params import load
-        from .world.camera import SceneParams, load_scene
-        cfg = args.config_dir or DEFAULT_CONFIG_DIR
-        camera_params = load(cfg / "camera.toml", CameraParams)
-        scene = load_scene(cfg / "scene.toml") if (cfg / "scene.toml").exists() else SceneParams()
+        camera_params, scene = load_camera(args)
         video = VideoFeed(sitl, camera_params, scene, args.video, args.video_latency_ms / 1000.0,
                           args.seed)
         print(f"video: 127.0.0.1:{video.server.port}", flush=True)
+    hand = None
+    if getattr(args, "tumble", False):
+        from .tumble import HandTumble
+        hand = HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
+        print(f"tumble: from {args.tumble_start:g} s", flush=True)
     opts = ProcessOptions(duration_s=args.duration)
     try:
-        return run(sitl, endpoint, uart, opts, tcp, truth, video=video)
+        return run(sitl, endpoint, uart, opts, tcp, truth, video=video, hand=hand)
     finally:
         st = sitl.clock
         print(f"ticks: {sitl.firmware.tick_count} overruns: {st.overruns}", file=sys.stderr, flush=True)

@@ -10,6 +10,16 @@
         Thesis simulation 2 (figures 5.5-5.7): the landing law on ideal flow
         over a still, a sinusoidal and a sum-of-sines platform, as PNG files.
 
+    groundstation calibrate mag  (--connect DEV[,BAUD] | --csv FILE) [--hard-iron] [--out FILE.toml]
+                                 [--plot FILE.png] [--send] ...
+    groundstation calibrate rc   --connect DEV[,BAUD] [--duration S] [--out FILE.toml] [--send]
+    groundstation calibrate camera --video SRC --pattern 9x6 --square 0.025 --out FILE.toml
+                                   --picture FILE.png
+    groundstation identify thrust --tlog FILE [--vehicle vehicle.toml] [--mass KG]
+    groundstation identify torque (--sample Q,W ... | --csv FILE) [--rotors 4] [--pwm]
+        Calibration (thesis 3.2) and model identification (4.4); see
+        ``groundstation.calibrate.commands`` for the details of each.
+
 The flow pipeline and the mission (``groundstation run`` / ``groundstation
 sitl``) come with issues 4 and 5.
 """
@@ -111,9 +121,41 @@ def build_parser() -> argparse.ArgumentParser:
                       help="scenario folder (world.toml + mission.toml); default land_static")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--json", action="store_true", help="print one JSON summary line")
-    sitl.add_argument("--max-time", type=float, default=120.0, help="wall-clock limit (s)")
+    sitl.add_argument("--max-time", type=float, default=120.0,
+                      help="wall-clock limit (s); in lockstep also the simulated-time limit")
+    sitl.add_argument("--lockstep", action="store_true",
+                      help="the emulator steps with the ground station: repeatable, as fast as "
+                           "the machine allows")
     sitl.set_defaults(func=cmd_sitl)
+    _add_calibrate_parsers(sub)
     return parser
+
+
+def _add_calibrate_parsers(sub) -> None:
+    from .calibrate import commands
+    cal = sub.add_parser("calibrate", help="calibrate the magnetometer, transmitter or camera")
+    cal_sub = cal.add_subparsers(dest="what", required=True)
+    mag = cal_sub.add_parser("mag", help="magnetometer, model (3.1) (thesis 3.2.2)")
+    commands.add_mag_arguments(mag)
+    mag.set_defaults(func=commands.run_mag)
+    rc = cal_sub.add_parser("rc", help="RC transmitter end points (thesis 3.2.1)")
+    commands.add_rc_arguments(rc)
+    rc.set_defaults(func=commands.run_rc)
+    cam = cal_sub.add_parser("camera", help="camera intrinsics from a chessboard video (3.2.3)")
+    try:
+        from .calibrate import camera
+    except ImportError as exc:   # the camera tool is optional; the others must still work
+        cam.set_defaults(func=lambda _a, _e=exc: _missing(_e))
+    else:
+        camera.add_arguments(cam)
+        cam.set_defaults(func=commands.run_camera)
+    ident = sub.add_parser("identify", help="model parameters b and kappa (thesis 4.4)")
+    commands.add_identify_arguments(ident.add_subparsers(dest="what", required=True))
+
+
+def _missing(exc) -> int:
+    print(f"groundstation: calibrate camera is not available: {exc}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:

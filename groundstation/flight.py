@@ -7,7 +7,7 @@ One iteration per video frame (25 Hz):
 2. the inertial average flow ``w`` (groundstation.flow);
 3. the mission state machine sees the vehicle's state, the sonar and the flow
    validity, and may change phase (commands: mode, arm, disarm, RC throttle);
-4. in a flow phase with valid flow: the hover (4.29) or landing (4.30) law
+4. in a flow phase with valid flow: the climb, hover (4.29) or landing (4.30) law
    gives the thrust vector ``u``, turned into an attitude + thrust setpoint
    (4.31) with the heading held, sent as SET_ATTITUDE_TARGET.
 
@@ -25,16 +25,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightmath.mavlink_codec import mavlink
-from flightmath.quaternion import mul, to_euler
+from flightmath.quaternion import from_euler, mul, to_euler
 from flightmath.vehicle import Vehicle
 
 from . import mission as ms
 from .control import odometry
-from .control.flow_control import (FlowControlState, FlowGains, hover, landing,
-                                   scheduled_landing_gain)
+from .control.flow_control import FlowControlState, FlowGains, climb, hover, landing
 from .control.thrust_vector import attitude_from_thrust_vector
 from .flow.pipeline import FlowPipeline
 from .link.telemetry import slerp
+
+
+FLOW_PHASES = (ms.Phase.CLIMB, ms.Phase.HOVER, ms.Phase.LAND)
 
 
 @dataclass
@@ -45,7 +47,7 @@ class FlightLog:
 
 class FlightLoop:
     def __init__(self, client, source, pipeline: FlowPipeline, vehicle: Vehicle, gains: FlowGains,
-                 mission: ms.MissionParams, max_tilt_deg: float = 20.0):
+                 mission: ms.MissionParams, max_tilt_deg: float = 20.0, lockstep: bool = False):
         self.client, self.source, self.pipeline = client, source, pipeline
         self.vehicle, self.gains, self.params = vehicle, gains, mission
         self.max_tilt = math.radians(max_tilt_deg)
@@ -63,8 +65,18 @@ class FlightLoop:
         self._t_flow = None
         self.attitude_lag_s = 0.0   # the gyro filter delay could be compensated here (issue 5)
         self._sat = (False, False, False)
+        # In lockstep nothing arrives while we wait (the simulation waits for
+        # us), and the client has no ticker thread: the loop services it.
+        self.lockstep = lockstep
+        self.telemetry_wait_s = 0.0 if lockstep else 0.08
+        self.want_mode: str | None = None
+        self._mode_sent_s = -math.inf
+        self._disarm_sent_s = -math.inf
+        self._streams_sent_s = -math.inf
+        self._spool_from: float | None = None
 
-    def _observe(self, now: float, flow_valid: bool) -> ms.Observation:
+    def _observe(self, now: float, est) -> ms.Observation:
+        flow_valid = bool(est is not None and est.valid)
         c = self.client
         st = c.vehicle_state
         att = c.latest_with_time("ATTITUDE_QUATERNION")
@@ -76,27 +88,61 @@ class FlightLoop:
             attitude_age_s=now - att[0] if att else math.inf,
             sonar_age_s=now - sonar[0] if sonar else math.inf,
             sonar_m=sonar[1].current_distance / 100.0 if sonar else math.nan,
-            flow_valid=flow_valid, operator=op)
+            sonar_t_s=sonar[1].time_boot_ms * 1e-3 if sonar else None,
+            flow_valid=flow_valid, w_z=float(est.w_ned[2]) if flow_valid else None, operator=op)
 
-    def _execute(self, cmd: ms.Command) -> None:
+    def _execute(self, cmd: ms.Command, now: float) -> None:
+        """Commands go out without waiting for their COMMAND_ACK (a 25 Hz loop
+        cannot stall a second on a lost packet): :meth:`_keep_up` repeats
+        them until the vehicle's heartbeat shows the effect."""
         c = self.client
         try:
             if cmd.kind == "mode":
-                c.set_mode(cmd.value)
+                self.want_mode = cmd.value
+                c.set_mode(cmd.value, wait=False)
+                self._mode_sent_s = now
             elif cmd.kind == "arm":
-                c.arm()
+                c.arm(wait=False)
             elif cmd.kind == "disarm":
-                c.disarm(force=True)
+                if now - self._disarm_sent_s >= 0.5:
+                    c.disarm(force=True, wait=False)
+                    self._disarm_sent_s = now
+            elif cmd.kind == "spool_down":
+                self._spool_down(now)
             elif cmd.kind == "throttle":
                 self.throttle_us = int(cmd.value)
             elif cmd.kind == "flow":
+                if self.law is None:       # x-y integral carries over climb -> hover -> land
+                    self.ctrl = FlowControlState(np.zeros(3))
                 self.law = cmd.value
-                self.ctrl = FlowControlState(np.zeros(3))
                 att = c.attitude_at(c.now_s())
                 if att is not None:
                     self.yaw_hold = float(to_euler(att[0])[2])
         except TimeoutError:
             pass   # the mission retries where it matters (arming); others show in the log
+
+    def _keep_up(self, now: float) -> None:
+        """Repeat what the vehicle has not done yet: the telemetry streams
+        until attitude and sonar flow (e.g. after a vehicle reboot), and the
+        mode until its heartbeat shows it; in lockstep, heartbeat and TIMESYNC."""
+        c = self.client
+        if self.lockstep:
+            c.service()
+        st = c.vehicle_state
+        if st is None:
+            return
+        att, sonar = c.latest_with_time("ATTITUDE_QUATERNION"), c.latest_with_time("DISTANCE_SENSOR")
+        stale = (att is None or sonar is None or now - att[0] > self.params.telemetry_timeout_s
+                 or now - sonar[0] > self.params.telemetry_timeout_s)
+        if stale and now - self._streams_sent_s >= 2.0:
+            c.request_streams(wait=False)
+            self._streams_sent_s = now
+        if self.want_mode is not None:
+            if st.mode_name == self.want_mode and st.t_host_s >= self._mode_sent_s:
+                self.want_mode = None   # done: never fight a safety pilot's mode switch later
+            elif now - self._mode_sent_s >= 0.5:
+                c.set_mode(self.want_mode, wait=False)
+                self._mode_sent_s = now
 
     def _flow_attitude(self, t_frame: float, q_observer) -> np.ndarray:
         """The attitude handed to the flow pipeline at a frame.
@@ -115,6 +161,27 @@ class FlightLoop:
             q = slerp(mul(self._q_flow, dq), q_observer, 0.02)
         self._q_flow, self._t_flow = q, t_frame
         return q
+
+    @staticmethod
+    def _sonar_height_m(sonar) -> float:
+        """The sonar's range (m) for gain scheduling; NaN when it has none.
+
+        The range along the body axis, not the vertical height: at the tilts
+        flown (<= 20 deg) the difference (<= 6%) does not matter to a gain."""
+        if sonar is None or not sonar.min_distance <= sonar.current_distance <= sonar.max_distance:
+            return math.nan
+        return sonar.current_distance / 100.0
+
+    def _spool_down(self, now: float) -> None:
+        """On the deck: level, heading held, thrust ``settle_thrust`` of the
+        weight for ``settle_s``, then ramped down to ``spool_down_thrust``."""
+        p = self.params
+        if self._spool_from is None:
+            self._spool_from = now
+        weight = self.vehicle.mass_kg * 9.81 / self.vehicle.max_collective_thrust_n
+        a = min(1.0, max(0.0, (now - self._spool_from - p.settle_s) / p.spool_down_s))
+        frac = p.settle_thrust + a * (p.spool_down_thrust - p.settle_thrust)
+        self.client.send_attitude_setpoint(from_euler(0.0, 0.0, self.yaw_hold), frac * weight)
 
     def _send_override(self) -> None:
         if self.throttle_us is not None:
@@ -137,22 +204,28 @@ class FlightLoop:
             lag = self.attitude_lag_s
             t_frame = (frame.t_vehicle_s if frame.t_vehicle_s is not None
                        else c.host_to_vehicle_s(frame.t_host_s))
-            att = None
-            for _ in range(8):   # telemetry for that instant may still be on the radio
+            att = c.attitude_at_vehicle_s(t_frame + lag)
+            waited = 0.0
+            while att is None and waited < self.telemetry_wait_s:
+                time.sleep(0.01)   # telemetry for that instant may still be on the radio
+                waited += 0.01
                 att = c.attitude_at_vehicle_s(t_frame + lag)
-                if att is not None:
-                    break
-                time.sleep(0.01)
             if att is not None:
                 est = self.pipeline.process(frame.image, t_frame, self._flow_attitude(t_frame, att[0]))
         flow_valid = bool(est is not None and est.valid)
-        self.state, cmds = ms.step(self.state, self._observe(now, flow_valid), self.params)
+        self.state, cmds = ms.step(self.state, self._observe(now, est), self.params)
         for cmd in cmds:
-            self._execute(cmd)
-        on_flow = self.state.phase in (ms.Phase.HOVER, ms.Phase.LAND) and self.law is not None
+            self._execute(cmd, now)
+        self._keep_up(now)
+        if self.state.phase != ms.Phase.TOUCHDOWN:
+            self._spool_from = None
+        on_flow = self.state.phase in FLOW_PHASES and self.law is not None
+        if not on_flow and self.state.phase not in (ms.Phase.HOLD,):
+            self.law = None
         if not on_flow:
             self._send_override()
-        row = {"t": now, "phase": self.state.phase.value, "flow_valid": flow_valid,
+        row = {"t": now, "t_frame": None if est is None else est.t_s,
+               "phase": self.state.phase.value, "flow_valid": flow_valid,
                "reason": None if est is None else est.reason,
                "latency_s": None if frame is None else now - frame.t_host_s}
         if on_flow and not flow_valid and self._last_setpoint is not None:
@@ -161,13 +234,14 @@ class FlightLoop:
             dt = 1.0 / 25.0 if self.last_flow_t is None else min(max(est.t_s - self.last_flow_t, 1e-3), 0.2)
             self.last_flow_t = est.t_s
             m = self.vehicle.mass_kg
-            if self.law == "land":
-                sonar = c.latest("DISTANCE_SENSOR")
-                h = sonar.current_distance / 100.0 if sonar is not None else math.nan
-                k = scheduled_landing_gain(self.gains, h)
-                u, self.ctrl = landing(self.ctrl, est.w_ned, dt, m, self.gains, self._sat, k_1_s=k)
+            sonar = c.latest("DISTANCE_SENSOR")
+            h = self._sonar_height_m(sonar)
+            if self.law == "climb":
+                u, self.ctrl = climb(self.ctrl, est.w_ned, dt, m, self.gains, self._sat, h,
+                                     self.params.takeoff_height_m)
             else:
-                u, self.ctrl = hover(self.ctrl, est.w_ned, dt, m, self.gains, self._sat)
+                law = landing if self.law == "land" else hover
+                u, self.ctrl = law(self.ctrl, est.w_ned, dt, m, self.gains, self._sat, h)
             sp = attitude_from_thrust_vector(u, self.yaw_hold, self.max_tilt, 0.1 * m * 9.81,
                                              0.9 * self.vehicle.max_collective_thrust_n)
             self._sat = sp.saturated_axes
@@ -176,6 +250,6 @@ class FlightLoop:
             self.odo = odometry.start(est.t_s, est.w_ned) if self.odo is None else \
                 odometry.update(self.odo, est.t_s, est.w_ned)
             row.update(w=est.w_ned.tolist(), u=u.tolist(), thrust_n=sp.thrust_n,
-                       h_ratio=self.odo.h_ratio)
+                       h_ratio=self.odo.h_ratio, sonar_m=h)
         self.log.rows.append(row)
         return self.state.phase != ms.Phase.DONE

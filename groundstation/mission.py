@@ -1,16 +1,26 @@
 """The mission as a pure state machine: observations in, commands out.
 
-    CONNECT -> WAIT_TELEMETRY -> ARM -> TAKEOFF -> HOVER -> LAND -> TOUCHDOWN -> DONE
+    CONNECT -> WAIT_TELEMETRY -> ARM -> TAKEOFF -> CLIMB -> HOVER -> LAND -> TOUCHDOWN -> DONE
 
 * WAIT_TELEMETRY: heartbeat, attitude and sonar fresh, clock synchronised.
 * ARM: ALT_HOLD with the throttle channel overridden low, then arm (retried).
 * TAKEOFF: ALT_HOLD on the sonar; the throttle channel is overridden above
-  centre (climb) until the sonar reads the take-off height, then centred.
+  centre (climb) until the vehicle is off the deck (``climb_start_m``) and
+  the flow is valid.
+* CLIMB: GUIDED_NOGPS; the climb law (x, y held on flow, z climbing on the
+  flow divergence) to the take-off height: ALT_HOLD has no position hold,
+  and 0.4 m of drift is enough to put a foot over the deck's edge.
 * HOVER: GUIDED_NOGPS; the flow hover law (4.29) for ``hover_s`` (or until
   the operator says land); mission "hover" stays here until told.
 * LAND: GUIDED_NOGPS; the flow landing law (4.30).
-* TOUCHDOWN: the vehicle disarmed itself (its land detector) or the sonar
-  reads the gear on the deck with no closing speed: disarm, DONE.
+* TOUCHDOWN: the gear is on the deck -- the sonar at touchdown height and
+  the flow's closing speed stopping at once (an impact: a heaving deck
+  hitting the gear) or showing none for ``contact_still_frames`` frames (or
+  the sonar alone for ``contact_readings`` readings in a row: it is noisy):
+  level attitude, thrust ``settle_thrust`` of the weight for ``settle_s``,
+  then ramped to ``spool_down_thrust`` (which keeps the gear on a heaving
+  deck: no bounce); disarm ``touchdown_hold_s`` after contact.  The vehicle
+  disarming itself (its land detector) ends here too.
 
 Invalid flow while flying on flow: hold level on the sonar (ALT_HOLD with the
 throttle centred), and LAND (the vehicle's own sonar descent) if the flow
@@ -36,6 +46,7 @@ class Phase(str, Enum):
     WAIT_TELEMETRY = "WAIT_TELEMETRY"
     ARM = "ARM"
     TAKEOFF = "TAKEOFF"
+    CLIMB = "CLIMB"          # flow: hold the spot, climb to the take-off height
     HOVER = "HOVER"
     LAND = "LAND"
     HOLD = "HOLD"            # level on the sonar (operator or invalid flow)
@@ -49,6 +60,10 @@ class MissionParams:
     mission: str = spec("land", choices=("hover", "land"))
     takeoff_height_m: float = spec(1.0, gt=0.2, le=5.0, unit="m", doc="sonar height")
     hover_s: float = spec(20.0, ge=0.0, le=3600.0, unit="s")
+    climb_start_m: float = spec(0.3, gt=0.0, le=5.0, unit="m",
+                                doc="sonar height where flow control takes the climb over")
+    climb_done_m: float = spec(0.05, ge=0.0, le=1.0, unit="m",
+                               doc="CLIMB ends this close below the take-off height")
     takeoff_throttle_us: int = spec(1700, ge=1500, le=1900, unit="us", doc="RC3 override while climbing")
     centre_throttle_us: int = spec(1500, ge=1400, le=1600, unit="us")
     telemetry_timeout_s: float = spec(0.5, gt=0.0, le=5.0, unit="s")
@@ -56,8 +71,29 @@ class MissionParams:
                                       doc="invalid this long: hold on the sonar (the vehicle's "
                                           "own setpoint timeout is 0.2 s)")
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
-    touchdown_height_m: float = spec(0.22, gt=0.0, le=1.0, unit="m", doc="sonar with the gear down")
-    touchdown_hold_s: float = spec(0.5, gt=0.0, le=10.0, unit="s")
+    touchdown_height_m: float = spec(0.16, gt=0.0, le=1.0, unit="m",
+                                     doc="sonar with the gear down (its 6 in minimum reads 0.152)")
+    touchdown_hold_s: float = spec(1.0, gt=0.0, le=10.0, unit="s",
+                                   doc="from contact to disarm (settle, then spool down)")
+    settle_thrust: float = spec(0.96, gt=0.0, le=1.0,
+                                doc="thrust just after contact, as a fraction of the weight: "
+                                    "the sonar cannot tell the last cm, so sink onto it gently")
+    settle_s: float = spec(0.3, ge=0.0, le=10.0, unit="s", doc="how long settle_thrust is held")
+    contact_readings: int = spec(8, ge=1, le=100,
+                                 doc="consecutive sonar readings at touchdown height = contact")
+    contact_still_frames: int = spec(3, ge=1, le=100,
+                                     doc="or frames in a row at it with the flow still")
+    impact_drop_1_s: float = spec(0.3, gt=0.0, le=10.0, unit="1/s",
+                                  doc="w_z falling this much in one frame at the deck: impact "
+                                      "(in the air the law moves it by < 0.1 a frame)")
+    still_flow_1_s: float = spec(0.04, gt=0.0, le=1.0, unit="1/s",
+                                 doc="w_z below this: not closing (the law holds w* = 0.1)")
+    touchdown_release_m: float = spec(0.08, gt=0.0, le=1.0, unit="m",
+                                      doc="sonar this far above touchdown height: not landed")
+    spool_down_thrust: float = spec(0.3, ge=0.0, lt=1.0,
+                                    doc="thrust after settling, as a fraction of the weight "
+                                        "(keeps the gear on a heaving deck)")
+    spool_down_s: float = spec(0.3, gt=0.0, le=10.0, unit="s", doc="ramp from settle to spool")
     arm_retry_s: float = spec(1.0, gt=0.0, le=10.0, unit="s")
 
 
@@ -70,6 +106,8 @@ class Observation:
     attitude_age_s: float = float("inf")
     sonar_age_s: float = float("inf")
     sonar_m: float = float("nan")
+    sonar_t_s: float | None = None     # the reading's vehicle time (tells new readings apart)
+    w_z: float | None = None           # this frame's flow divergence (when valid)
     synced: bool = False
     flow_valid: bool = False
     operator: str | None = None       # "hold", "land", "abort", "disarm"
@@ -77,7 +115,7 @@ class Observation:
 
 @dataclass(frozen=True)
 class Command:
-    kind: str                          # "mode", "arm", "disarm", "throttle", "flow"
+    kind: str                          # "mode", "arm", "disarm", "throttle", "flow", "spool_down"
     value: object = None
 
 
@@ -88,6 +126,11 @@ class MissionState:
     last_arm_try_s: float = -1e9
     invalid_since_s: float | None = None
     touchdown_since_s: float | None = None
+    contact_readings: int = 0          # consecutive sonar readings at touchdown height
+    still_frames: int = 0              # consecutive frames there with no closing speed
+    impact: bool = False               # this frame's w_z dropped at once, at the deck
+    last_w_z: float | None = None
+    sonar_t_s: float | None = None     # vehicle time of the last sonar reading counted
     resume: Phase | None = None        # where HOLD goes back to when flow returns
     log: tuple[str, ...] = field(default_factory=tuple)
 
@@ -95,6 +138,37 @@ class MissionState:
 def _go(state: MissionState, phase: Phase, t: float, why: str, **kw) -> MissionState:
     return replace(state, phase=phase, since_s=t, log=state.log + (f"{t:7.2f} {phase.value}: {why}",),
                    **kw)
+
+
+def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> MissionState:
+    """Update the two contact counters: new sonar readings at touchdown
+    height in a row, and flow frames in a row that show no closing speed
+    (``w_z < still_flow``: still, or pushed up by a rising deck) while the
+    sonar reads touchdown height."""
+    low = obs.sonar_m <= p.touchdown_height_m
+    if obs.sonar_t_s != state.sonar_t_s:
+        state = replace(state, sonar_t_s=obs.sonar_t_s,
+                        contact_readings=state.contact_readings + 1 if low else 0)
+    valid = obs.flow_valid and obs.w_z is not None
+    still = low and valid and obs.w_z < p.still_flow_1_s
+    impact = (low and valid and state.last_w_z is not None
+              and state.last_w_z - obs.w_z > p.impact_drop_1_s)
+    return replace(state, still_frames=state.still_frames + 1 if still else 0,
+                   impact=impact, last_w_z=obs.w_z if valid else state.last_w_z)
+
+
+def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:
+    """Why the gear is on the deck ('' if it is not).  The landing law keeps
+    ``w_z`` at ``w* > 0`` in the air: at the sonar's minimum with no closing
+    speed, the deck is carrying it (static or heaving alike).  The sonar alone
+    (~1 in rms noise) needs a longer run of readings to be believed."""
+    if state.impact:
+        return f"contact: sonar {obs.sonar_m:.2f} m, closing speed stopped at once (impact)"
+    if state.still_frames >= p.contact_still_frames:
+        return f"contact: sonar {obs.sonar_m:.2f} m, flow still x{state.still_frames}"
+    if state.contact_readings >= p.contact_readings:
+        return f"contact: sonar {obs.sonar_m:.2f} m x{state.contact_readings}"
+    return ""
 
 
 def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[MissionState, list[Command]]:
@@ -107,10 +181,10 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         return _go(state, Phase.DONE, t, "operator disarm"), [Command("disarm")]
     if obs.operator == "abort" and ph not in (Phase.ABORT, Phase.TOUCHDOWN):
         return _go(state, Phase.ABORT, t, "operator abort"), [Command("mode", "LAND")]
-    if obs.operator == "hold" and ph in (Phase.TAKEOFF, Phase.HOVER, Phase.LAND):
+    if obs.operator == "hold" and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.LAND):
         return (_go(state, Phase.HOLD, t, "operator hold", resume=None),
                 [Command("mode", "ALT_HOLD"), Command("throttle", p.centre_throttle_us)])
-    if obs.operator == "land" and ph in (Phase.TAKEOFF, Phase.HOVER, Phase.HOLD):
+    if obs.operator == "land" and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.HOLD):
         return _go(state, Phase.LAND, t, "operator land"), [Command("mode", "GUIDED_NOGPS"),
                                                             Command("flow", "land")]
     telemetry_ok = (obs.connected and obs.synced and obs.attitude_age_s < p.telemetry_timeout_s
@@ -129,12 +203,25 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         if t - state.last_arm_try_s >= p.arm_retry_s:
             return replace(state, last_arm_try_s=t), [Command("mode", "ALT_HOLD"), Command("arm")]
     elif ph == Phase.TAKEOFF:
+        # Off the deck on the vehicle's sonar altitude hold (a camera 15 cm
+        # from the deck cannot track it), then flow control as soon as it can.
+        if obs.sonar_m >= p.climb_start_m and obs.flow_valid:
+            return (_go(state, Phase.CLIMB, t, f"sonar {obs.sonar_m:.2f} m, flow valid"),
+                    [Command("throttle", p.centre_throttle_us), Command("mode", "GUIDED_NOGPS"),
+                     Command("flow", "climb")])
         if obs.sonar_m >= p.takeoff_height_m:
-            return (_go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m"),
+            return (_go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m (no flow on the way)"),
                     [Command("throttle", p.centre_throttle_us), Command("mode", "GUIDED_NOGPS"),
                      Command("flow", "hover")])
         return state, [Command("throttle", p.takeoff_throttle_us)]
-    elif ph in (Phase.HOVER, Phase.LAND):
+    elif ph in (Phase.CLIMB, Phase.HOVER, Phase.LAND):
+        # Contact first: this close, the camera loses the deck.
+        if ph == Phase.LAND:
+            state = _count_contact(state, obs, p)
+            why = _contact(state, obs, p)
+            if why:
+                return (_go(state, Phase.TOUCHDOWN, t, why, touchdown_since_s=t,
+                            invalid_since_s=None), [Command("spool_down")])
         if not obs.flow_valid:
             since = state.invalid_since_s if state.invalid_since_s is not None else t
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
@@ -146,20 +233,18 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
             state = replace(state, invalid_since_s=None)
         if not obs.armed:
             return _go(state, Phase.TOUCHDOWN, t, "vehicle disarmed itself"), cmds
+        if ph == Phase.CLIMB:
+            if obs.sonar_m >= p.takeoff_height_m - p.climb_done_m:
+                return _go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m"), [Command("flow", "hover")]
+            return state, cmds
         if ph == Phase.HOVER and p.mission == "land" and t - state.since_s >= p.hover_s:
             return _go(state, Phase.LAND, t, "hover done"), [Command("flow", "land")]
-        if ph == Phase.LAND:
-            down = obs.sonar_m <= p.touchdown_height_m
-            since = state.touchdown_since_s if down and state.touchdown_since_s is not None else (
-                t if down else None)
-            if since is not None and t - since >= p.touchdown_hold_s:
-                return _go(state, Phase.TOUCHDOWN, t, "gear on the deck"), [Command("disarm")]
-            return replace(state, touchdown_since_s=since), cmds
     elif ph == Phase.HOLD:
         if state.resume is not None and obs.flow_valid:
             return (_go(state, state.resume, t, "flow valid again", resume=None, invalid_since_s=None),
                     [Command("mode", "GUIDED_NOGPS"),
-                     Command("flow", "land" if state.resume == Phase.LAND else "hover")])
+                     Command("flow", {Phase.LAND: "land", Phase.CLIMB: "climb"}.get(state.resume,
+                                                                                    "hover"))])
         if (state.invalid_since_s is not None
                 and t - state.invalid_since_s >= p.invalid_flow_land_s):
             return _go(state, Phase.ABORT, t, "flow invalid too long: LAND"), [Command("mode", "LAND")]
@@ -167,7 +252,18 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         if not obs.armed:
             return _go(state, Phase.DONE, t, "landed and disarmed"), cmds
     elif ph == Phase.TOUCHDOWN:
+        # Thrust spooled down, pressing the gear onto the (moving) deck, until
+        # the sonar has read the deck for touchdown_hold_s: then disarm.  A
+        # reading well above it means it was not a landing: descend again.
         if not obs.armed:
             return _go(state, Phase.DONE, t, "disarmed"), cmds
-        return state, [Command("disarm")]
+        if state.touchdown_since_s is None:        # the vehicle disarmed itself
+            return state, [Command("disarm")]
+        if obs.sonar_m > p.touchdown_height_m + p.touchdown_release_m:
+            return (_go(state, Phase.LAND, t, f"no contact: sonar {obs.sonar_m:.2f} m",
+                        touchdown_since_s=None, contact_readings=0, still_frames=0),
+                    [Command("flow", "land")])
+        if t - state.touchdown_since_s >= p.touchdown_hold_s:
+            return state, [Command("disarm")]
+        return state, [Command("spool_down")]
     return state, cmds

@@ -16,10 +16,12 @@ is the gyroscopic torque G_a of (2.26) and ``-h'`` the reaction to a rotor
 spinning up, which (2.24) expresses as ``I_r w' = tau_i - Q_i``.  The thesis's
 printed (2.23) lost the inertia matrix; this is the Euler equation it stands for.
 
-Contact: each of four landing-gear feet is a spring-damper against the surface
-below it (the platform top when the foot is over the platform, else the
-floor), pushing only (``F_n >= 0``), with regularised Coulomb friction.  The
-clamp and the damper can only remove energy (see tests/world/test_contact.py).
+Contact: each of four landing-gear feet is a spring-damper against the
+floor or the platform, pushing only (``F_n >= 0``), with regularised Coulomb
+friction.  The platform is a solid block (top at the deck height, sides down
+to the floor): a foot inside it is pushed out through the nearest face, so a
+foot that slips over the deck's edge meets its side.  The clamp and the
+damper can only remove energy (tests/world/test_dynamics.py).
 
 The integrator is classical RK4 at the physics step (1 kHz by default) over
 one firmware tick, all inside one numba kernel.
@@ -108,27 +110,44 @@ def _contact(x, prm, plat, out):
         px = x[0] + r00 * fx_b + r01 * fy_b + r02 * fz_b
         py = x[1] + r10 * fx_b + r11 * fy_b + r12 * fz_b
         pz = x[2] + r20 * fx_b + r21 * fy_b + r22 * fz_b
-        if abs(px - plat[PLAT_X]) <= plat[PLAT_HALF] and abs(py - plat[PLAT_Y]) <= plat[PLAT_HALF]:
-            zs, vsx, vsy, vsz = plat[PLAT_Z], plat[PLAT_VX], plat[PLAT_VY], plat[PLAT_VZ]
+        # The deck is a solid block from the floor to its top.  A foot inside
+        # it is pushed out through the nearest face: the top, or a side when
+        # it is nearer (a foot that swings under the deck's edge must not be
+        # shot up through the top by a spring stretched over the deck height).
+        # Normal (nx, ny, nz) points out of the surface (NED: up is -z).
+        dxp, dyp = px - plat[PLAT_X], py - plat[PLAT_Y]
+        half = plat[PLAT_HALF]
+        nx, ny, nz = 0.0, 0.0, -1.0
+        inside_x, inside_y = half - abs(dxp), half - abs(dyp)
+        if inside_x >= 0.0 and inside_y >= 0.0 and pz > plat[PLAT_Z]:
+            vsx, vsy, vsz = plat[PLAT_VX], plat[PLAT_VY], plat[PLAT_VZ]
+            depth = pz - plat[PLAT_Z]
+            if inside_x < depth and inside_x <= inside_y:
+                depth, nx, nz = inside_x, (1.0 if dxp > 0.0 else -1.0), 0.0
+            elif inside_y < depth:
+                depth, ny, nz = inside_y, (1.0 if dyp > 0.0 else -1.0), 0.0
         else:
-            zs, vsx, vsy, vsz = 0.0, 0.0, 0.0, 0.0
-        depth = pz - zs  # > 0: the foot is below the surface (NED z down)
+            vsx, vsy, vsz = 0.0, 0.0, 0.0
+            depth = pz  # > 0: below the floor (NED z down)
         if depth <= 0.0:
             continue
-        # Foot velocity v + R (Omega x r_foot).
+        # Foot velocity v + R (Omega x r_foot), relative to the surface.
         cx = oy * fz_b - oz * fy_b
         cy = oz * fx_b - ox * fz_b
         cz = ox * fy_b - oy * fx_b
         vrx = x[3] + r00 * cx + r01 * cy + r02 * cz - vsx
         vry = x[4] + r10 * cx + r11 * cy + r12 * cz - vsy
         vrz = x[5] + r20 * cx + r21 * cy + r22 * cz - vsz
-        fn = prm[_K] * depth + prm[_C] * vrz
+        vn = -(vrx * nx + vry * ny + vrz * nz)      # > 0: moving into the surface
+        fn = prm[_K] * depth + prm[_C] * vn
         if fn <= 0.0:
             continue  # the surface never pulls
-        slip = math.sqrt(vrx * vrx + vry * vry + prm[_VEPS] * prm[_VEPS])
-        fx = -prm[_MU] * fn * vrx / slip
-        fy = -prm[_MU] * fn * vry / slip
-        fz = -fn
+        # Tangential slip: the relative velocity minus its normal part.
+        tx, ty, tz = vrx + vn * nx, vry + vn * ny, vrz + vn * nz
+        slip = math.sqrt(tx * tx + ty * ty + tz * tz + prm[_VEPS] * prm[_VEPS])
+        fx = fn * nx - prm[_MU] * fn * tx / slip
+        fy = fn * ny - prm[_MU] * fn * ty / slip
+        fz = fn * nz - prm[_MU] * fn * tz / slip
         out[0] += fx
         out[1] += fy
         out[2] += fz

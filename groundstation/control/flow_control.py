@@ -17,6 +17,23 @@ which has the opposite sign to its own (4.30) with ``w* > 0``.)
 
 Anti-windup: the integral stops growing on an axis while the thrust-vector
 stage reports that axis saturated, and its contribution is bounded.
+
+Gains.  The thesis's flight gains (5.2.3: kP = (3.4, 3.4, 27) N s, kI = (35,
+35, 100) N, k = 32) are :data:`THESIS_GAINS`.  In this loop -- 25 Hz frames,
+~60-100 ms from exposure to the setpoint on the vehicle, an attitude loop
+(4.10) whose dominant pole with Gamma = 0.8, alpha = 4.2 is at ~2.7 rad/s, and
+rotors with a 40 ms lag -- they have no stability margin: the z loop's
+crossover is kP_z/(m h) = 22 rad/s at 1 m (phase margin -20 to -60 deg), and
+the x-y integral (kI/m = 28 s^-2 per metre of height) sits above the
+attitude loop's bandwidth.  In SITL they limit-cycle between the thrust
+clamps within a second (measured; tests/groundstation/test_control.py
+reproduces it on a delayed linear model).  The defaults, :class:`FlowGains`,
+are chosen on the same model for >= 35 deg of phase margin at 1 m and are
+*scheduled on the height* ``h`` (sonar, relative to the deck): ``w = v/h``
+makes every flow loop's gain grow as ``1/h``, so each gain is multiplied by
+``min(1, h/h_ref)``, which keeps the loop's crossover where it was designed
+at ``h_ref`` all the way down.  The landing gain uses the same idea,
+``k(h) = min(k, pole h)`` (see :func:`scheduled_landing_gain`).
 """
 from __future__ import annotations
 
@@ -34,9 +51,10 @@ E3 = np.array([0.0, 0.0, 1.0])
 
 @dataclass(frozen=True)
 class FlowGains:
-    """Thesis 5.2.3 flight gains."""
-    kp_n_s: tuple[float, ...] = spec((3.4, 3.4, 27.0), length=3, ge=0.0, le=1000.0, unit="N s")
-    ki_n: tuple[float, ...] = spec((35.0, 35.0, 100.0), length=3, ge=0.0, le=10000.0, unit="N")
+    """The flow laws' gains; the defaults are the flown ones (see the module
+    docstring for why they differ from the thesis's, :data:`THESIS_GAINS`)."""
+    kp_n_s: tuple[float, ...] = spec((1.5, 1.5, 4.0), length=3, ge=0.0, le=1000.0, unit="N s")
+    ki_n: tuple[float, ...] = spec((0.5, 0.5, 2.0), length=3, ge=0.0, le=10000.0, unit="N")
     integral_limit_n: tuple[float, ...] = spec((3.0, 3.0, 4.0), length=3, ge=0.0, le=100.0,
                                                unit="N", doc="bound on |kI int w| per axis")
     landing_k_1_s: float = spec(32.0, gt=0.0, le=1000.0, unit="1/s",
@@ -44,6 +62,16 @@ class FlowGains:
     landing_w_star_1_s: float = spec(0.1, gt=0.0, le=5.0, unit="1/s", doc="w* of (4.30)")
     landing_pole_1_s: float = spec(2.5, ge=0.0, le=100.0, unit="1/s",
                                    doc="gain schedule: k(h) = min(k, pole * h); 0 disables")
+    schedule_height_m: float = spec(1.0, ge=0.0, le=100.0, unit="m",
+                                    doc="hover gains times min(1, h / this); 0 disables")
+    climb_rate_m_s: float = spec(0.4, gt=0.0, le=3.0, unit="m/s", doc="take-off climb rate")
+    climb_slowdown_1_s: float = spec(1.0, gt=0.0, le=20.0, unit="1/s",
+                                     doc="climb rate = min(rate, this * height still to go)")
+
+
+# Thesis 5.2.3, as flown on the APM vehicle; unstable in this loop (module docstring).
+THESIS_GAINS = FlowGains(kp_n_s=(3.4, 3.4, 27.0), ki_n=(35.0, 35.0, 100.0), landing_k_1_s=32.0,
+                         landing_pole_1_s=0.0, schedule_height_m=0.0)
 
 
 class FlowControlState(NamedTuple):
@@ -60,12 +88,25 @@ def _integrate(state: FlowControlState, w, dt, gains: FlowGains, frozen) -> np.n
     return np.clip(integral, -bound, bound)
 
 
+def height_scale(gains: FlowGains, height_m: float) -> float:
+    """``min(1, h / h_ref)``: the factor on the hover gains at height ``h``.
+
+    1 (no scheduling) when disabled or the height is unknown."""
+    if gains.schedule_height_m <= 0.0 or not math.isfinite(height_m):
+        return 1.0
+    return min(1.0, max(height_m, 0.05) / gains.schedule_height_m)
+
+
 def hover(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
-          saturated=(False, False, False)) -> tuple[np.ndarray, FlowControlState]:
-    """(4.29): the thrust vector ``u`` (N, NED) that holds the flow at zero."""
+          saturated=(False, False, False), height_m: float = math.nan
+          ) -> tuple[np.ndarray, FlowControlState]:
+    """(4.29): the thrust vector ``u`` (N, NED) that holds the flow at zero,
+    with the gains scaled by :func:`height_scale` (``height_m`` NaN: unscaled)."""
     w = np.asarray(w_ned, dtype=float)
     integral = _integrate(state, w, dt, gains, np.asarray(saturated))
-    u = np.asarray(gains.kp_n_s) * w + np.asarray(gains.ki_n) * integral + mass_kg * GRAVITY_M_S2 * E3
+    c = height_scale(gains, height_m)
+    u = c * (np.asarray(gains.kp_n_s) * w + np.asarray(gains.ki_n) * integral) \
+        + mass_kg * GRAVITY_M_S2 * E3
     return u, FlowControlState(integral)
 
 
@@ -84,11 +125,33 @@ def scheduled_landing_gain(gains: FlowGains, height_m: float) -> float:
 
 
 def landing(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
-            saturated=(False, False, False), k_1_s: float | None = None) -> tuple[np.ndarray, FlowControlState]:
-    """(4.30): x, y as hover; z tracks the divergence ``w*``.  ``k_1_s``
-    overrides the gain (for gain scheduling)."""
-    u, new = hover(state, w_ned, dt, mass_kg, gains, saturated)
-    k = gains.landing_k_1_s if k_1_s is None else k_1_s
+            saturated=(False, False, False), height_m: float = math.nan
+            ) -> tuple[np.ndarray, FlowControlState]:
+    """(4.30): x, y as hover; z tracks the divergence ``w*``, with ``k`` from
+    :func:`scheduled_landing_gain` at ``height_m`` (NaN: the fixed ``k``)."""
+    u, new = hover(state, w_ned, dt, mass_kg, gains, saturated, height_m)
+    k = scheduled_landing_gain(gains, height_m)
     u[2] = mass_kg * k * (float(w_ned[2]) - gains.landing_w_star_1_s) + mass_kg * GRAVITY_M_S2
     # The z integral plays no part in landing; keep it from carrying over.
+    return u, FlowControlState(np.array([new.integral[0], new.integral[1], 0.0]))
+
+
+def climb(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
+          saturated=(False, False, False), height_m: float = math.nan,
+          target_height_m: float = 1.0) -> tuple[np.ndarray, FlowControlState]:
+    """Take-off on flow: x, y as hover (so it holds the spot it lifts off
+    from); z climbs to ``target_height_m`` at
+    ``v = min(climb_rate, slowdown * (target - h))``.
+
+    ``h w_z`` is the climb rate relative to the deck (``w_z = v_z/h``), so
+    ``u_z = m pole (h w_z + v) + m g`` is the scheduled landing law with the
+    divergence target replaced by a climb rate: the same pole, ``-pole``.
+    Unknown height: ``u_z = m g`` (hold what it has)."""
+    u, new = hover(state, w_ned, dt, mass_kg, gains, saturated, height_m)
+    if math.isfinite(height_m):
+        v = min(gains.climb_rate_m_s, gains.climb_slowdown_1_s * max(target_height_m - height_m, 0.0))
+        pole = gains.landing_pole_1_s if gains.landing_pole_1_s > 0 else gains.climb_slowdown_1_s
+        u[2] = mass_kg * pole * (height_m * float(w_ned[2]) + v) + mass_kg * GRAVITY_M_S2
+    else:
+        u[2] = mass_kg * GRAVITY_M_S2
     return u, FlowControlState(np.array([new.integral[0], new.integral[1], 0.0]))

@@ -73,7 +73,9 @@ class FlowEstimate:
     the estimator kept; ``residual_rms_px`` is their model residual as an image displacement
     over the frame interval; ``texture`` the weaker of the two frames' texture strengths;
     ``condition`` the condition number of the 3x3 system (the z axis is the weak one);
-    ``theta0_rad`` the cap's half-angle (the cap estimator only, else NaN)."""
+    ``theta0_rad`` the cap's half-angle (the cap estimator only, else NaN).
+    ``points_px``/``next_points_px`` are the ``n_tracked`` grid points in the earlier and the
+    later frame (for display, e.g. telemetry flow vectors); None before tracking ran."""
     t_s: float
     w_ned: np.ndarray | None
     valid: bool
@@ -86,6 +88,8 @@ class FlowEstimate:
     estimator: str
     condition: float = float("nan")
     theta0_rad: float = float("nan")
+    points_px: np.ndarray | None = None        # (N, 2) tracked points in the earlier frame
+    next_points_px: np.ndarray | None = None   # (N, 2) the same points in the later frame
 
 
 def _unit_quaternion(q) -> np.ndarray | None:
@@ -140,11 +144,13 @@ class FlowPipeline:
         p = self.params
         dt = t1 - t0
         texture = min(f0.texture, f1.texture)
+        tracked = (None, None)   # (points_px, next_points_px) once tracking has run
 
         def invalid(reason, n_tracked=0, n_inliers=0, rms=float("nan"), cond=float("nan"),
                     theta0=float("nan")):
             return FlowEstimate(0.5 * (t0 + t1), None, False, reason, int(n_tracked),
-                                int(n_inliers), rms, texture, dt, p.estimator, cond, theta0)
+                                int(n_inliers), rms, texture, dt, p.estimator, cond, theta0,
+                                *tracked)
 
         if not (np.isfinite(dt) and 0.0 < dt <= p.max_dt_s):
             return invalid(f"frame interval {dt:.4g} s outside (0, {p.max_dt_s}]")
@@ -170,10 +176,11 @@ class FlowPipeline:
             guess = np.where(ok[:, None], px, self.grid).astype(np.float32)
         pts1, ok, _ = self.tracker.track(f0.image, f1.image, self.grid, guess)
         n_tracked = int(ok.sum())
+        tracked = (self.grid[ok], pts1[ok])
         if n_tracked < p.min_inliers:
             return invalid(f"only {n_tracked} points tracked (< {p.min_inliers})", n_tracked)
 
-        p_mid, p_dot = spherical_flow(self.grid_rays_b[ok], self.sphere.rays_body(pts1[ok]),
+        p_mid, p_dot = spherical_flow(self.grid_rays_b[ok], self.sphere.rays_body(tracked[1]),
                                       d_r, dt)
         rad_s_per_px = 1.0 / (self.camera.fx_px * dt)
         theta0 = float("nan")
@@ -209,7 +216,7 @@ class FlowPipeline:
         w_ned = np.array(sol.w_ned, dtype=float)
         w_ned.flags.writeable = False
         return FlowEstimate(0.5 * (t0 + t1), w_ned, True, "", n_tracked, n_in, rms_px, texture,
-                            dt, p.estimator, sol.condition, theta0)
+                            dt, p.estimator, sol.condition, theta0, *tracked)
 
 
 def flow_between(frame0, frame1, t0_s: float, t1_s: float, q0, q1,

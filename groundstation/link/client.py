@@ -112,7 +112,9 @@ class VehicleClient:
         if transport is None:
             if connection_string is None:
                 raise ValueError("VehicleClient needs a connection string or a transport")
-            transport = open_transport(connection_string, clock=clock)
+            # The transport's timeouts and reopen intervals are wall-clock
+            # matters even when the client's own clock is a simulated one.
+            transport = open_transport(connection_string)
         self.system_id, self.component_id = system_id, component_id
         self.target_system, self.target_component = target_system, target_component
         self._clock = clock
@@ -150,6 +152,7 @@ class VehicleClient:
         self._param_by_index: dict[int, str] = {}
         self._param_count: int | None = None
         self._param_values = 0
+        self._rx_done = 0                  # bytes read and fully dispatched
         self._listeners: list = []
         self.errors = 0
         self._handlers = {
@@ -159,6 +162,7 @@ class VehicleClient:
         }
         self._heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._timesync_period = 1.0 / timesync_hz if timesync_hz > 0 else None
+        self._next_service = [-math.inf, -math.inf]
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
         self._ticker = threading.Thread(target=self._tick_loop, name="mavlink-ticker", daemon=True)
@@ -205,6 +209,37 @@ class VehicleClient:
         with self._cond:
             self._stats.on_tx_bytes(now, len(buf))
 
+    @property
+    def tx_bytes(self) -> int:
+        """Bytes handed to the transport so far (a lockstep ack carries this)."""
+        counters = getattr(self._transport, "counters", None)
+        return counters.bytes_written if counters is not None else self._tx_codec.total_bytes_sent
+
+    def wait_rx_bytes(self, total: int, timeout_s: float = 10.0) -> None:
+        """Block until ``total`` bytes have been read *and handled* (wall-clock
+        timeout; TimeoutError naming the shortfall).  In lockstep the emulator
+        says how many it delivered; this makes the telemetry complete up to there."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._rx_done < total:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"link: {total - self._rx_done} of the {total} B the "
+                                       f"vehicle side delivered never arrived")
+                self._cond.wait(remaining)
+
+    def service(self) -> None:
+        """Send the heartbeat and TIMESYNC requests that are due on the client's
+        clock: what the ticker thread does, for a client built without it
+        (``heartbeat_hz = timesync_hz = 0``) whose clock only moves in steps."""
+        now = self._clock()
+        if now >= self._next_service[0]:
+            self.send_heartbeat()
+            self._next_service[0] = _next_deadline(self._next_service[0], 1.0, now)
+        if now >= self._next_service[1]:
+            self.send_timesync_request()
+            self._next_service[1] = _next_deadline(self._next_service[1], 0.5, now)
+
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
@@ -244,18 +279,24 @@ class VehicleClient:
 
     # -- commands -------------------------------------------------------------------
     def command_long(self, command: int, params=(), *, timeout_s: float = 1.0,
-                     retries: int = 3) -> int:
+                     retries: int = 3, wait: bool = True) -> int | None:
         """Send COMMAND_LONG and return the MAV_RESULT of its COMMAND_ACK.
 
         Up to ``1 + retries`` attempts, each waiting ``timeout_s``; attempt ``k``
         carries ``confirmation = k``.  An IN_PROGRESS ack restarts the wait without
         resending.  ``TimeoutError`` names the command if no ack arrives.
+        ``wait=False`` sends once and returns None at once: for a caller that
+        watches the vehicle's state for the effect and repeats (the flight loop).
         """
         params = [float(p) for p in params]
         if len(params) > 7:
             raise ValueError(f"{command_name(command)}: COMMAND_LONG takes 7 params, got "
                              f"{len(params)}")
         params += [0.0] * (7 - len(params))
+        if not wait:
+            self.send(mavlink.MAVLink_command_long_message(
+                self.target_system, self.target_component, command, 0, *params))
+            return None
         with self._command_lock:
             for attempt in range(retries + 1):
                 with self._cond:
@@ -280,15 +321,20 @@ class VehicleClient:
                            f"{self.target_system} after {retries + 1} attempts of "
                            f"{timeout_s:g} s each")
 
-    def arm(self, *, force: bool = False, timeout_s: float = 1.0, retries: int = 3) -> int:
+    def arm(self, *, force: bool = False, timeout_s: float = 1.0, retries: int = 3,
+            wait: bool = True) -> int | None:
         return self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                                 [1, 21196 if force else 0], timeout_s=timeout_s, retries=retries)
+                                 [1, 21196 if force else 0], timeout_s=timeout_s, retries=retries,
+                                 wait=wait)
 
-    def disarm(self, *, force: bool = False, timeout_s: float = 1.0, retries: int = 3) -> int:
+    def disarm(self, *, force: bool = False, timeout_s: float = 1.0, retries: int = 3,
+               wait: bool = True) -> int | None:
         return self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                                 [0, 21196 if force else 0], timeout_s=timeout_s, retries=retries)
+                                 [0, 21196 if force else 0], timeout_s=timeout_s, retries=retries,
+                                 wait=wait)
 
-    def set_mode(self, mode: str | int, *, timeout_s: float = 1.0, retries: int = 3) -> int:
+    def set_mode(self, mode: str | int, *, timeout_s: float = 1.0, retries: int = 3,
+                 wait: bool = True) -> int | None:
         """MAV_CMD_DO_SET_MODE with an ArduCopter mode name ("ALT_HOLD") or number."""
         if isinstance(mode, str):
             number = MODE_NUMBERS.get(mode.strip().upper())
@@ -301,27 +347,28 @@ class VehicleClient:
                 raise ValueError(f"mode number must be non-negative, got {mode}")
         return self.command_long(mavlink.MAV_CMD_DO_SET_MODE,
                                  [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number],
-                                 timeout_s=timeout_s, retries=retries)
+                                 timeout_s=timeout_s, retries=retries, wait=wait)
 
     def request_message_interval(self, msg: int | str, hz: float, *, timeout_s: float = 1.0,
-                                 retries: int = 3) -> int:
+                                 retries: int = 3, wait: bool = True) -> int | None:
         """MAV_CMD_SET_MESSAGE_INTERVAL; ``hz <= 0`` stops the message."""
         interval_us = int(round(1e6 / hz)) if hz > 0 else -1
         return self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                  [message_id(msg), interval_us], timeout_s=timeout_s,
-                                 retries=retries)
+                                 retries=retries, wait=wait)
 
     def request_streams(self, rates_hz: dict | None = None, *, timeout_s: float = 1.0,
-                        retries: int = 3) -> dict:
+                        retries: int = 3, wait: bool = True) -> dict:
         """Ask for every stream in ``rates_hz`` (default: what the flow pipeline needs).
 
-        Returns ``{name: MAV_RESULT or None}``; None means no ack after the retries.
+        Returns ``{name: MAV_RESULT or None}``; None means no ack after the
+        retries (or, with ``wait=False``, not waited for).
         """
         out = {}
         for name, hz in (DEFAULT_STREAM_RATES_HZ if rates_hz is None else rates_hz).items():
             try:
                 out[name] = self.request_message_interval(name, hz, timeout_s=timeout_s,
-                                                          retries=retries)
+                                                          retries=retries, wait=wait)
             except TimeoutError:
                 out[name] = None
         return out
@@ -504,6 +551,9 @@ class VehicleClient:
                 except Exception:
                     self.errors += 1
                     log.exception("handling %s failed", msg.get_type())
+            with self._cond:
+                self._rx_done += len(data)
+                self._cond.notify_all()
 
     def _dispatch(self, msg, now: float) -> None:
         mtype = msg.get_type()

@@ -49,6 +49,7 @@ class TransportCounters:
     reopen_successes: int = 0
     bytes_dropped: int = 0        # written while the port was closed
     write_timeouts: int = 0
+    bytes_written: int = 0        # handed to the device (what a lockstep peer counts)
 
 
 def _port_number(text: str, s: str, *, listen: bool) -> int:
@@ -177,6 +178,7 @@ class _ReopeningTransport:
             return
         try:
             self._write(handle, data)
+            self.counters.bytes_written += len(data)
         except serial.SerialTimeoutException:
             self.counters.write_timeouts += 1
             self.counters.bytes_dropped += len(data)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flightmath.video_wire import HEADER as SITL_HEADER, unpack_header
+from flightmath.video_wire import HEADER as SITL_HEADER, pack_ack, unpack_header
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
 
@@ -218,11 +218,18 @@ class FolderSource(FrameSource):
 class SitlSource(FrameSource):
     """The emulator's video stream: a TCP client of ``firmware_sim.links.video.VideoServer``.
 
-    Per frame: a 40-byte little-endian header (magic ``FLVF``, version u16,
-    header length u16, seq u32, t_vehicle_us i64, t_host_ns i64 (monotonic),
-    width u16, height u16, payload length u32, reserved u32) and the 8-bit
-    grey pixels.  A partial frame survives a read timeout and completes on the
-    next call.  Latency as received is in ``counters['last_latency_s']``.
+    Per frame: a 56-byte little-endian header (``flightmath.video_wire``:
+    magic ``FLVF``, version u16, header length u16, seq u32, t_vehicle_us
+    i64, t_host_ns i64 (monotonic), width u16, height u16, payload length u32,
+    flags u32, radio bytes u64, sent time ns i64) and the 8-bit grey pixels.
+    A partial frame survives a read timeout and completes on the next call.
+    Latency as received is in ``counters['last_latency_s']``.
+
+    Lockstep frames (``firmware-sim --lockstep``) need a peer, given with
+    :meth:`attach_lockstep`: before a frame is returned, ``peer.before_frame
+    (radio_bytes, t_sent_s)`` (read the telemetry the radio delivered before
+    it, move the clock); the next read first acknowledges the frame with
+    ``peer.tx_bytes()``, which lets the simulation go on.
     """
 
     def __init__(self, host: str, port: int, width_px: int, height_px: int,
@@ -240,6 +247,17 @@ class SitlSource(FrameSource):
         self._header: tuple | None = None
         self.counters.update(last_latency_s=float("nan"), bytes=0, seq_gaps=0)
         self._last_seq: int | None = None
+        self._peer = None
+        self._unacked: int | None = None
+
+    def attach_lockstep(self, peer) -> None:
+        self._peer = peer
+
+    def ack(self) -> None:
+        """Acknowledge the last lockstep frame (the next read does it anyway)."""
+        if self._unacked is not None:
+            self._sock.sendall(pack_ack(self._unacked, self._peer.tx_bytes()))
+            self._unacked = None
 
     def _fill(self, deadline) -> bool:
         while len(self._buf) < self._need:
@@ -263,6 +281,7 @@ class SitlSource(FrameSource):
 
     def _next(self, timeout_s):
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        self.ack()
         if self._header is None:
             if not self._fill(deadline):
                 return None
@@ -278,13 +297,25 @@ class SitlSource(FrameSource):
         del self._buf[:n]
         self._header, self._need = None, SITL_HEADER.size
         t_host = t_host_ns * 1e-9
-        self.counters["last_latency_s"] = time.monotonic() - t_host
+        if hd["lockstep"]:
+            if self._peer is None:
+                raise ValueError(f"{self.name}: a lockstep stream (firmware-sim --lockstep) "
+                                 "needs the link to step with (attach_lockstep)")
+            self._peer.before_frame(hd["radio_bytes"], hd["t_sent_ns"] * 1e-9)
+            self._unacked = seq
+            self.counters["last_latency_s"] = (hd["t_sent_ns"] - t_host_ns) * 1e-9
+        else:
+            self.counters["last_latency_s"] = time.monotonic() - t_host
         if self._last_seq is not None and seq != self._last_seq + 1:
             self.counters["seq_gaps"] += 1
         self._last_seq = seq
         return img, t_host, seq, t_vehicle_us * 1e-6
 
     def close(self):
+        try:
+            self.ack()
+        except OSError:
+            pass
         self._sock.close()
 
 

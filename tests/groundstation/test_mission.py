@@ -19,20 +19,79 @@ def test_nominal_land_mission():
            Observation(0.2, **GOOD, sonar_m=0.15),
            Observation(0.3, **GOOD, sonar_m=0.15),                       # arm request
            Observation(1.0, **GOOD, armed=True, sonar_m=0.15),           # armed
-           Observation(2.0, **GOOD, armed=True, sonar_m=0.6),            # climbing
-           Observation(3.0, **GOOD, armed=True, sonar_m=1.02, flow_valid=True),
-           Observation(8.1, **GOOD, armed=True, sonar_m=1.0, flow_valid=True),   # hover done
-           Observation(12.0, **GOOD, armed=True, sonar_m=0.2, flow_valid=True),
-           Observation(12.6, **GOOD, armed=True, sonar_m=0.2, flow_valid=True),  # on the deck
-           Observation(12.7, **GOOD, armed=False, sonar_m=0.15)]
+           Observation(2.0, **GOOD, armed=True, sonar_m=0.35),           # off the deck, no flow yet
+           Observation(2.2, **GOOD, armed=True, sonar_m=0.4, flow_valid=True),   # flow takes over
+           Observation(3.5, **GOOD, armed=True, sonar_m=0.8, flow_valid=True),   # climbing
+           Observation(4.0, **GOOD, armed=True, sonar_m=0.96, flow_valid=True),  # there
+           Observation(9.1, **GOOD, armed=True, sonar_m=1.0, flow_valid=True),   # hover done
+           Observation(11.9, **GOOD, armed=True, sonar_m=0.18, sonar_t_s=11.9, flow_valid=True,
+                       w_z=0.1),                                          # closing at w*
+           Observation(12.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.0, flow_valid=True,
+                       w_z=0.03),
+           Observation(12.04, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.0, flow_valid=True,
+                       w_z=0.01),
+           Observation(12.08, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.05, flow_valid=True,
+                       w_z=0.0),                                          # 3rd still frame
+           Observation(12.7, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.7),   # settling
+           Observation(13.1, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=13.1),   # 1.02 s on
+           Observation(13.2, **GOOD, armed=False, sonar_m=0.15)]
     state, out = run(seq)
     phases = [ph for ph, _ in out]
     assert phases == [Phase.CONNECT, Phase.WAIT_TELEMETRY, Phase.ARM, Phase.ARM, Phase.TAKEOFF,
-                      Phase.TAKEOFF, Phase.HOVER, Phase.LAND, Phase.LAND, Phase.TOUCHDOWN, Phase.DONE]
+                      Phase.TAKEOFF, Phase.CLIMB, Phase.CLIMB, Phase.HOVER, Phase.LAND,
+                      Phase.LAND, Phase.LAND, Phase.LAND, Phase.TOUCHDOWN,
+                      Phase.TOUCHDOWN, Phase.TOUCHDOWN, Phase.DONE]
     assert ("arm", None) in out[3][1]
-    assert ("mode", "GUIDED_NOGPS") in out[6][1] and ("flow", "hover") in out[6][1]
-    assert ("flow", "land") in out[7][1]
-    assert ("disarm", None) in out[9][1]
+    assert ("throttle", P.takeoff_throttle_us) in out[5][1]          # ALT_HOLD climb stick
+    assert ("mode", "GUIDED_NOGPS") in out[6][1] and ("flow", "climb") in out[6][1]
+    assert out[7][1] == []
+    assert out[8][1] == [("flow", "hover")]
+    assert ("flow", "land") in out[9][1]
+    assert state.contact_readings == 2        # 12.0 and 12.05: one reading seen twice counts once
+    assert out[13][1] == [("spool_down", None)]                      # contact: press down
+    assert out[14][1] == [("spool_down", None)]
+    assert ("disarm", None) in out[15][1]                             # 1 s after contact
+
+
+def test_a_rising_deck_hitting_the_gear_is_contact_at_once():
+    """The closing speed stopping in one frame at the sonar's minimum is an
+    impact; the same w_z high in the air, or dropping slowly, is not."""
+    state = MissionState(phase=Phase.LAND, last_w_z=0.62)
+    hit, cmds = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.0,
+                                        flow_valid=True, w_z=0.07), P)
+    assert hit.phase == Phase.TOUCHDOWN and [c.kind for c in cmds] == ["spool_down"]
+    high, _ = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.5, sonar_t_s=1.0,
+                                      flow_valid=True, w_z=0.07), P)
+    assert high.phase == Phase.LAND
+    slow, _ = step(MissionState(phase=Phase.LAND, last_w_z=0.2), Observation(
+        1.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.0, flow_valid=True, w_z=0.12), P)
+    assert slow.phase == Phase.LAND
+
+
+def test_touchdown_that_was_not_one_goes_back_to_landing():
+    down = MissionState(phase=Phase.LAND, contact_readings=P.contact_readings - 1)
+    noisy, _ = step(MissionState(phase=Phase.LAND, contact_readings=1), Observation(
+        0.9, **GOOD, armed=True, sonar_m=0.20, sonar_t_s=0.9, flow_valid=True), P)
+    assert noisy.phase == Phase.LAND and noisy.contact_readings == 0   # the run is broken
+    down, cmds = step(down, Observation(
+        1.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.0, flow_valid=False), P)  # no flow here
+    assert down.phase == Phase.TOUCHDOWN and [c.kind for c in cmds] == ["spool_down"]
+    same, cmds = step(down, Observation(1.2, **GOOD, armed=True, sonar_m=0.18), P)
+    assert same.phase == Phase.TOUCHDOWN and [c.kind for c in cmds] == ["spool_down"]
+    up, cmds = step(down, Observation(1.3, **GOOD, armed=True, sonar_m=0.30), P)  # thrown off
+    assert up.phase == Phase.LAND and [(c.kind, c.value) for c in cmds] == [("flow", "land")]
+
+
+def test_takeoff_without_flow_goes_to_hover_at_height():
+    state, cmds = step(MissionState(phase=Phase.TAKEOFF), Observation(
+        3.0, **GOOD, armed=True, sonar_m=1.01, flow_valid=False), P)
+    assert state.phase == Phase.HOVER and ("flow", "hover") in [(c.kind, c.value) for c in cmds]
+    # and invalid flow while climbing holds on the sonar, resuming the climb
+    held, cmds = step(MissionState(phase=Phase.CLIMB, invalid_since_s=0.0), Observation(
+        1.0, **GOOD, armed=True, sonar_m=0.6, flow_valid=False), P)
+    assert held.phase == Phase.HOLD and held.resume == Phase.CLIMB
+    back, cmds = step(held, Observation(1.5, **GOOD, armed=True, sonar_m=0.6, flow_valid=True), P)
+    assert back.phase == Phase.CLIMB and ("flow", "climb") in [(c.kind, c.value) for c in cmds]
 
 
 def test_invalid_flow_holds_then_lands_or_resumes():

@@ -151,7 +151,8 @@ def serve_raw(chunks, pause_s):
 
 def test_sitl_client_parses_the_documented_wire_format_across_partial_reads():
     img = pattern(3)
-    header = struct.pack("<4sHHIqqHHII", b"FLVF", 1, 40, 42, 1_500_000, 7_000_000_000, W, H, W * H, 0)
+    header = struct.pack("<4sHHIqqHHIIQq", b"FLVF", 2, 56, 42, 1_500_000, 7_000_000_000, W, H,
+                         W * H, 0, 0, 0)
     data = header + img.tobytes()
     port = serve_raw([data[:25], data[25:1000], data[1000:]], pause_s=0.15)
     src = open_source(f"sitl:127.0.0.1:{port}", CAM)
@@ -160,6 +161,56 @@ def test_sitl_client_parses_the_documented_wire_format_across_partial_reads():
     assert f is not None and f.seq == 42 and np.array_equal(f.image, img)
     assert f.t_vehicle_s == pytest.approx(1.5) and f.t_host_s == pytest.approx(7.0)
     src.close()
+
+
+def test_lockstep_frames_wait_for_the_telemetry_and_are_acknowledged_with_the_byte_count():
+    """The documented lockstep handshake, against a bare server written here."""
+    listener = socket.create_server(("127.0.0.1", 0))
+    acks = []
+
+    def server():
+        conn, _ = listener.accept()
+        for seq in (5, 6):
+            head = struct.pack("<4sHHIqqHHIIQq", b"FLVF", 2, 56, seq, seq * 40_000, seq * 40_000_000,
+                               W, H, W * H, 1, 1000 * seq, seq * 40_000_000 + 10_000_000)
+            conn.sendall(head + pattern(seq).tobytes())
+            acks.append(conn.recv(16))          # the simulation waits here for the ack
+        conn.close()
+        listener.close()
+    thread = threading.Thread(target=server, daemon=True)
+    thread.start()
+
+    class Peer:                                  # what the link does: count and wait
+        def __init__(self):
+            self.calls, self.written = [], 0
+
+        def before_frame(self, radio_bytes, t_sent_s):
+            self.calls.append((radio_bytes, round(t_sent_s, 6)))
+
+        def tx_bytes(self):
+            return self.written
+
+    src = open_source(f"sitl:127.0.0.1:{listener.getsockname()[1]}", CAM)
+    with pytest.raises(ValueError, match="attach_lockstep"):
+        src.read(timeout_s=2.0)                  # a lockstep stream without a peer
+    src.close()
+    thread.join(3.0)
+    acks.clear()
+    listener = socket.create_server(("127.0.0.1", 0))
+    thread = threading.Thread(target=server, daemon=True)
+    thread.start()
+    src = open_source(f"sitl:127.0.0.1:{listener.getsockname()[1]}", CAM)
+    peer = Peer()
+    src.attach_lockstep(peer)
+    f = src.read(timeout_s=2.0)
+    assert f.seq == 5 and peer.calls == [(5000, 0.21)] and acks == []   # not acked yet
+    peer.written = 123
+    f = src.read(timeout_s=2.0)                  # reading on acknowledges frame 5 first
+    assert f.seq == 6 and peer.calls[-1] == (6000, 0.25)
+    peer.written = 456
+    src.close()                                  # and closing acknowledges the last one
+    thread.join(3.0)
+    assert [struct.unpack("<4sIQ", a) for a in acks] == [(b"FLVA", 5, 123), (b"FLVA", 6, 456)]
 
 
 def test_sitl_client_rejects_a_foreign_stream_and_bad_specs():

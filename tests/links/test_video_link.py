@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from firmware_sim.links.video import VideoServer
-from flightmath.video_wire import HEADER, pack_header, unpack_header
+from flightmath.video_wire import (ACK, HEADER, pack_ack, pack_header, unpack_ack,
+                                   unpack_header)
 from firmware_sim.world.camera import Frame as SimFrame
 from groundstation.video.sources import SitlSource, open_source
 
@@ -19,11 +20,23 @@ def frame(seq, t_s, rng):
 
 def test_header_round_trip_and_bad_streams():
     raw = pack_header(7, 1_234_567, 98_765_432_100, W, H)
-    assert len(raw) == HEADER.size == 40
+    assert len(raw) == HEADER.size == 56
     assert unpack_header(raw) == dict(seq=7, t_vehicle_us=1_234_567, t_host_ns=98_765_432_100,
-                                      width=W, height=H, payload_len=W * H)
+                                      width=W, height=H, payload_len=W * H, lockstep=False,
+                                      radio_bytes=0, t_sent_ns=0)
+    lock = unpack_header(pack_header(8, 5, 6, W, H, flags=1, radio_bytes=2 ** 40 + 3, t_sent_ns=9))
+    assert lock["lockstep"] and lock["radio_bytes"] == 2 ** 40 + 3 and lock["t_sent_ns"] == 9
     with pytest.raises(ValueError, match="magic"):
         unpack_header(b"XXXX" + raw[4:])
+    with pytest.raises(ValueError, match="flags"):
+        unpack_header(pack_header(8, 5, 6, W, H, flags=6))
+    with pytest.raises(ValueError, match="version 1"):
+        unpack_header(raw[:4] + (1).to_bytes(2, "little") + raw[6:])
+    with pytest.raises(ValueError, match="header of 40 B"):
+        unpack_header(raw[:40])
+    assert unpack_ack(pack_ack(2 ** 32 + 5, 123_456)) == (5, 123_456) and ACK.size == 16
+    with pytest.raises(ValueError, match="ack magic"):
+        unpack_ack(b"NOPE" + pack_ack(1, 2)[4:])
 
 
 def test_frames_arrive_intact_in_order_with_their_timestamps_after_the_latency():

@@ -190,6 +190,25 @@ def test_off_platform_feet_land_on_the_floor(vehicle):
     assert x[2] + gear == pytest.approx(0.0, abs=2e-3)   # floor, not deck height
 
 
+def test_feet_meet_the_deck_side_not_its_top(vehicle):
+    """Sliding on the floor into the deck's side: the side stops it; nothing
+    may launch it up through the top (a foot inside the block is pushed out
+    through the nearest face, here the side 1-2 cm away, not the top 30 cm up)."""
+    plat = Platform(PlatformParams(base_height_m=0.3, half_size_m=0.6, centre_ned_m=(0.0, 0.0)))
+    physics = PhysicsParams(linear_drag_n_s_m=0.0)
+    prm = param_vector(vehicle, physics)
+    gear, half_w = vehicle.airframe.gear_height_m, vehicle.airframe.gear_half_width_m
+    sag = vehicle.mass_kg * GRAVITY_M_S2 / (4 * physics.contact.stiffness_n_m)
+    x_start = 0.6 + half_w + 0.02                        # rear feet 2 cm outside the side
+    x0 = initial_state(position_ned_m=(x_start, 0, -gear + sag), velocity_ned_m_s=(-0.5, 0, 0))
+    _, states, _ = run(x0, [0, 0, 0, 0], prm, 1.0, platform=plat)
+    ke = 0.5 * vehicle.mass_kg * np.sum(states[:, 3:6] ** 2, axis=1)
+    assert ke.max() <= 0.5 * vehicle.mass_kg * 0.5 ** 2 * (1 + 1e-6)   # no energy from the deck
+    assert states[:, 2].min() > -gear - 0.02         # never thrown up (the deck top is 0.3 m)
+    rear_feet_x = states[:, 0] - half_w
+    assert rear_feet_x.min() > 0.6 - 0.03             # stopped at the side, not through it
+
+
 @pytest.mark.parametrize("motion", ["static", "sine", "sum_of_sines", "horizontal"])
 def test_platform_rows_agree_with_its_motion(motion):
     """The kernel rows are the height, velocity and centre the platform reports,

@@ -1,0 +1,380 @@
+"""Rerun telemetry: a short synthetic session saved to .rrd and read back with Rerun's reader.
+
+The recording is read with ``rerun.chunk.RrdReader`` (the 0.46 reader; there is no
+``rerun.dataframe`` in this version), chunk by chunk as arrow record batches, and what it
+holds is compared with what was logged: entity paths, scalar values at given vehicle times,
+the timeline's kind and unit, the attitude quaternion's convention (against scipy as an
+independent judge of xyzw), the flow vectors, the image, the phase log.
+"""
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+from scipy.spatial.transform import Rotation
+
+from flightmath import quaternion as quat
+from groundstation.mission import Phase
+from groundstation.telemetry import PHASE_INDEX, RerunTelemetry, parse_target
+from groundstation.telemetry.rerun_log import DEFAULT_CONNECT_URL, TIMELINE
+
+DT = 0.04
+T0 = 12.5                                   # vehicle time of the first frame, s
+W = [np.array([0.10, -0.05, 0.20]), np.array([0.12, -0.04, 0.25]), None,
+     np.array([-0.30, 0.02, 0.31]), np.array([0.0, 0.5, 0.4])]   # None: an invalid frame
+Q = quat.from_euler(0.1, -0.2, 0.7)         # body -> NED, scalar first
+Q_D = quat.from_euler(-0.05, 0.08, 0.7)
+POS = np.array([0.4, -0.3, -1.2])
+PHASES = ["CONNECT", "HOVER", "HOVER", "LAND", Phase.TOUCHDOWN]
+
+
+def _smooth_image(rng, shape=(480, 640)):
+    """Seeded random texture, blurred so JPEG keeps it close (noise would not survive)."""
+    img = rng.random((shape[0] // 8, shape[1] // 8)) * 255
+    return cv2.GaussianBlur(cv2.resize(img, shape[::-1], interpolation=cv2.INTER_CUBIC),
+                            (0, 0), 2).clip(0, 255).astype(np.uint8)
+
+
+def _record(path, **kwargs):
+    """The session: 5 ticks of everything, returns what was logged."""
+    rng = np.random.default_rng(5)
+    logged = {"images": [], "points": [], "next": []}
+    with RerunTelemetry(f"save:{path}", blueprint=False, **kwargs) as tel:
+        logged["fast"] = tel._send.fast
+        for k, w in enumerate(W):
+            t = T0 + k * DT
+            img = _smooth_image(rng)
+            pts = (rng.random((20, 2)) * [640, 480]).astype(np.float32)
+            nxt = pts + rng.normal(0, 1.0, pts.shape).astype(np.float32)
+            logged["images"].append(img)
+            logged["points"].append(pts)
+            logged["next"].append(nxt)
+            tel.frame(t, img, pts, nxt)
+            tel.flow(t, w, w is not None, 150 + k, 0.1 * k)
+            tel.setpoint(t, [0.5, -0.3, 14.0 + k], Q_D, 14.5 + k)
+            tel.attitude(t, Q, POS + k)
+            tel.heights(t, sonar_m=1.2 + k, flow_m=None if k == 1 else 1.1 + k, true_m=1.25)
+            tel.positions(t, est_ned=POS + k, true_ned=POS)
+            tel.motors(t, [1500 + k, 1510, 1490, 1505])
+            tel.link(t, SimpleNamespace(loss_fraction=0.01 * k, rx_bytes_per_s=3000.0 + k,
+                                        tx_bytes_per_s=400.0, bad_data=k,
+                                        rtt_last_s=None if k == 0 else 0.010 + 0.001 * k))
+            tel.phase(t, PHASES[k])
+    return logged
+
+
+def read_rrd(path):
+    """``{entity_path: [(t_s or None for static, {component: value}), ...]}`` sorted by time.
+
+    Vehicle time is read as integer nanoseconds so seconds are checked exactly."""
+    out = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        names = [n for n in batch.schema.names if n != "rerun.controls.RowId"]
+        if TIMELINE in names:
+            assert batch.schema.field(TIMELINE).type == pa.duration("ns")
+            times = [ns / 1e9 for ns in batch.column(TIMELINE).cast(pa.int64()).to_pylist()]
+        else:
+            times = [None] * batch.num_rows
+        cols = {n: batch.column(n).to_pylist() for n in names if n != TIMELINE}
+        for i, t in enumerate(times):
+            out.setdefault(chunk.entity_path, []).append(
+                (t, {n: v[i] for n, v in cols.items() if v[i] is not None}))
+    for rows in out.values():
+        rows.sort(key=lambda r: -1.0 if r[0] is None else r[0])
+    return out
+
+
+def values(rec, entity, component, static=False):
+    """``{t_s: value}`` of one component (the first instance for scalars)."""
+    return {t: row[component] for t, row in rec["/" + entity]
+            if component in row and (t is None) == static}
+
+
+def scalars(rec, entity):
+    return {round(t, 9): v[0] for t, v in values(rec, entity, "Scalars:scalars").items()}
+
+
+def times(n=len(W)):
+    return [round(T0 + k * DT, 9) for k in range(n)]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rerun") / "x.rrd"
+    logged = _record(path)
+    return read_rrd(path), logged, path
+
+
+def test_the_saved_file_is_complete_after_close(session):
+    _, _, path = session
+    reader = RrdReader(path)
+    assert [r.application_id for r in reader.recordings()] == ["flowland"]
+    reader.store()        # needs the footer: fails on a file whose writer did not finish
+
+
+def test_entity_paths(session):
+    rec, _, _ = session
+    expected = {"camera/image", "camera/image/points", "camera/image/flow",
+                "flow/w/x", "flow/w/y", "flow/w/z", "flow/valid", "flow/inliers",
+                "flow/residual_px", "control/u/x", "control/u/y", "control/u/z",
+                "control/thrust_n", "control/setpoint/roll_deg", "control/setpoint/pitch_deg",
+                "control/setpoint/yaw_deg", "attitude/roll_deg", "world", "world/vehicle",
+                "world/vehicle/thrust", "world/vehicle/model/arms", "world/vehicle/model/rotors",
+                "height/sonar", "height/flow", "height/true", "position/est/x", "position/true/z",
+                "world/position/est", "world/position/true", "motors/1", "motors/4",
+                "link/loss", "link/rx_Bps", "link/tx_Bps", "link/rtt_ms", "link/bad_data",
+                "mission/phase", "mission/phase_index"}
+    assert {"/" + e for e in expected} <= set(rec)
+    assert not [e for e in rec if "probe" in e]
+
+
+def test_flow_scalars_at_vehicle_time(session):
+    rec, _, _ = session
+    ts = times()
+    for axis, i in zip("xyz", range(3)):
+        got = scalars(rec, f"flow/w/{axis}")
+        want = {t: w[i] for t, w in zip(ts, W) if w is not None}
+        assert got.keys() == want.keys()          # nothing at the invalid frame
+        for t in want:
+            assert got[t] == pytest.approx(want[t], abs=1e-12)
+    assert scalars(rec, "flow/valid") == {t: float(w is not None) for t, w in zip(ts, W)}
+    assert scalars(rec, "flow/inliers") == {t: 150.0 + k for k, t in enumerate(ts)}
+
+
+def test_timeline_is_vehicle_time_in_seconds_and_the_only_one(session):
+    rec, _, path = session
+    assert sorted(scalars(rec, "flow/valid")) == times()
+    for chunk in RrdReader(path).stream().to_chunks():
+        assert set(chunk.timeline_names) <= {TIMELINE}     # no log_time / log_tick
+
+
+def test_attitude_transform_is_the_logged_quaternion_in_xyzw(session):
+    rec, _, _ = session
+    quats = values(rec, "world/vehicle", "Transform3D:quaternion")
+    trans = values(rec, "world/vehicle", "Transform3D:translation")
+    assert sorted(round(t, 9) for t in quats) == times()
+    for k, t in enumerate(sorted(quats)):
+        xyzw = np.array(quats[t][0])
+        wxyz = np.r_[xyzw[3], xyzw[:3]]
+        assert np.allclose(wxyz, Q, atol=1e-6)
+        # scipy reads xyzw: its rotation of the body x axis must be ours of e1 (R(q) e1).
+        e1_scipy = Rotation.from_quat(xyzw).apply([1.0, 0.0, 0.0])
+        assert np.allclose(e1_scipy, quat.to_matrix(Q)[:, 0], atol=1e-6)
+        assert np.allclose(e1_scipy, quat.rotate(Q, np.array([1.0, 0.0, 0.0])), atol=1e-6)
+        assert np.allclose(trans[t][0], POS + k, atol=1e-6)
+
+
+def test_thrust_arrow_is_the_force_in_ned_axes(session):
+    rec, _, _ = session
+    inverse = values(rec, "world/vehicle/thrust", "Transform3D:quaternion")
+    arrows = values(rec, "world/vehicle/thrust", "Arrows3D:vectors")
+    for k, t in enumerate(sorted(arrows)):
+        # the entity undoes the attitude, so its vector is in NED axes
+        x, y, z, w = inverse[t][0]
+        assert np.allclose(quat.mul(Q, np.array([w, x, y, z])), quat.identity(), atol=1e-6)
+        force = -(14.5 + k) * quat.to_matrix(Q_D)[:, 2]
+        assert np.allclose(arrows[t][0], 0.02 * force, atol=1e-5)
+        assert arrows[t][0][2] < 0                 # up, in NED
+    roll = scalars(rec, "control/setpoint/roll_deg")
+    assert all(v == pytest.approx(np.degrees(-0.05)) for v in roll.values())
+
+
+def test_flow_vectors_and_points_on_the_image(session):
+    rec, logged, _ = session
+    points = values(rec, "camera/image/points", "Points2D:positions")
+    origins = values(rec, "camera/image/flow", "Arrows2D:origins")
+    vectors = values(rec, "camera/image/flow", "Arrows2D:vectors")
+    for k, t in enumerate(sorted(points)):
+        pts, nxt = logged["points"][k], logged["next"][k]
+        assert np.allclose(points[t], pts)
+        assert np.allclose(origins[t], pts)
+        assert np.allclose(vectors[t], 5.0 * (nxt - pts), atol=1e-4)   # scaled x5
+
+
+def test_image_is_a_jpeg_of_the_frame(session):
+    rec, logged, _ = session
+    blobs = values(rec, "camera/image", "EncodedImage:blob")
+    media = values(rec, "camera/image", "EncodedImage:media_type")
+    assert len(blobs) == len(W)
+    for k, t in enumerate(sorted(blobs)):
+        assert media[t] == ["image/jpeg"]
+        img = cv2.imdecode(np.frombuffer(bytes(blobs[t][0]), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (480, 640)
+        assert np.abs(img.astype(int) - logged["images"][k]).mean() < 3.0
+
+
+def test_heights_positions_motors_link(session):
+    rec, _, _ = session
+    ts = times()
+    assert scalars(rec, "height/sonar") == pytest.approx({t: 1.2 + k for k, t in enumerate(ts)})
+    assert sorted(scalars(rec, "height/flow")) == [t for k, t in enumerate(ts) if k != 1]
+    assert scalars(rec, "position/est/z") == pytest.approx(
+        {t: POS[2] + k for k, t in enumerate(ts)})
+    pts = values(rec, "world/position/true", "Points3D:positions")
+    assert all(np.allclose(p[0], POS) for p in pts.values())
+    assert scalars(rec, "motors/1") == {t: 1500.0 + k for k, t in enumerate(ts)}
+    rtt = scalars(rec, "link/rtt_ms")
+    assert sorted(rtt) == ts[1:]                              # None: no point
+    assert rtt[ts[2]] == pytest.approx(12.0)
+    assert scalars(rec, "link/bad_data")[ts[3]] == 3.0
+
+
+def test_phase_text_on_change_with_its_index(session):
+    rec, _, _ = session
+    texts = values(rec, "mission/phase", "TextLog:text")
+    assert [v[0] for _, v in sorted(texts.items())] == ["CONNECT", "HOVER", "LAND", "TOUCHDOWN"]
+    index = scalars(rec, "mission/phase_index")
+    assert list(index.values()) == [PHASE_INDEX[n] for n in ("CONNECT", "HOVER", "LAND",
+                                                             "TOUCHDOWN")]
+    assert PHASE_INDEX == {p.value: i for i, p in enumerate(Phase)}
+
+
+def test_world_is_ned_and_the_model_static(session):
+    rec, _, _ = session
+    (t, row), = rec["/world"]
+    # Rerun's ViewDir codes: Up 1, Down 2, Right 3, Left 4, Forward 5, Back 6 -> FRD
+    assert t is None and row["ViewCoordinates:xyz"] == [[5, 3, 2]]
+    arms = values(rec, "world/vehicle/model/arms", "LineStrips3D:strips", static=True)
+    (strips,) = arms.values()
+    assert len(strips) == 4
+    assert np.allclose(strips[0][1], [0.27, 0.0, 0.0])    # rotor 1 forward (+x)
+    assert np.allclose(strips[3][1], [0.0, 0.27, 0.0])    # rotor 4 right (+y)
+
+
+def _same_recordings(a, b):
+    assert set(a) == set(b)
+    for entity in a:
+        if entity.startswith("/__"):          # recording properties: start time differs
+            continue
+        assert [t for t, _ in a[entity]] == [t for t, _ in b[entity]], entity
+        for (_, ra), (_, rb) in zip(a[entity], b[entity]):
+            assert ra == rb, entity
+
+
+def test_public_and_fast_paths_record_the_same(tmp_path, session):
+    fast, logged, _ = session
+    assert logged["fast"]                     # the session above did use the fast path
+    slow_logged = _record(tmp_path / "slow.rrd", fast_log=False)
+    assert not slow_logged["fast"]
+    _same_recordings(fast, read_rrd(tmp_path / "slow.rrd"))
+
+
+def test_a_failing_fast_path_falls_back_to_rr_log(tmp_path, monkeypatch):
+    path = tmp_path / "fallback.rrd"
+    with RerunTelemetry(f"save:{path}", blueprint=False) as tel:
+        tel.flow(1.0, [1.0, 2.0, 3.0], True, 100, 0.1)
+
+        def broken(*args, **kwargs):
+            raise TypeError("rerun internals changed")
+        monkeypatch.setattr(tel._send, "_send", broken)
+        tel.flow(2.0, [4.0, 5.0, 6.0], True, 100, 0.1)
+        tel.attitude(2.0, Q, POS)
+        assert not tel._send.fast
+    rec = read_rrd(path)
+    assert scalars(rec, "flow/w/z") == {1.0: 3.0, 2.0: 6.0}
+    (xyzw,), = values(rec, "world/vehicle", "Transform3D:quaternion").values()
+    assert np.allclose(np.r_[xyzw[3], xyzw[:3]], Q, atol=1e-6)
+
+
+def test_image_every_and_raw_grey(tmp_path):
+    rng = np.random.default_rng(2)
+    imgs = [rng.integers(0, 256, (48, 64), dtype=np.uint8) for _ in range(5)]
+    path = tmp_path / "every.rrd"
+    with RerunTelemetry(f"save:{path}", image_every=2, jpeg_quality=None, blueprint=False) as tel:
+        for k, img in enumerate(imgs):
+            tel.frame(k * DT, img)
+    rec = read_rrd(path)
+    buffers = values(rec, "camera/image", "Image:buffer")
+    assert sorted(round(t, 9) for t in buffers) == [0.0, round(2 * DT, 9), round(4 * DT, 9)]
+    for t, k in zip(sorted(buffers), (0, 2, 4)):
+        assert np.array_equal(np.array(buffers[t][0], np.uint8).reshape(48, 64), imgs[k])
+
+
+def test_two_recorders_do_not_interfere(tmp_path):
+    a = RerunTelemetry(f"save:{tmp_path / 'a.rrd'}", blueprint=False)
+    b = RerunTelemetry(f"save:{tmp_path / 'b.rrd'}", blueprint=False)
+    a.flow(1.0, [1.0, 2.0, 3.0], True, 100, 0.1)
+    b.flow(2.0, [4.0, 5.0, 6.0], True, 100, 0.1)
+    a.close()
+    b.close()
+    assert scalars(read_rrd(tmp_path / "a.rrd"), "flow/w/x") == {1.0: 1.0}
+    assert scalars(read_rrd(tmp_path / "b.rrd"), "flow/w/x") == {2.0: 4.0}
+
+
+# -- parse_target -------------------------------------------------------------------------------
+def test_parse_target_kinds(tmp_path):
+    assert parse_target("spawn") == ("spawn", None)
+    assert parse_target("connect") == ("connect", DEFAULT_CONNECT_URL)
+    assert parse_target("connect:10.0.0.5:9000") == ("connect", "rerun+http://10.0.0.5:9000/proxy")
+    assert parse_target("connect:viewer") == ("connect", "rerun+http://viewer:9876/proxy")
+    url = "rerun+http://127.0.0.1:9877/proxy"
+    assert parse_target(f"connect:{url}") == ("connect", url)
+    assert parse_target("connect:rerun+https://h:1") == ("connect", "rerun+https://h:1/proxy")
+    path = str(tmp_path / "f.rrd")
+    assert parse_target(f"save:{path}") == ("save", path)
+
+
+@pytest.mark.parametrize("spec", ["x", "", "save", "spawn:1", "Connect", "connect:",
+                                  "connect:h:port", "connect:h:0", "connect:h:70000",
+                                  "connect:rerun+http://h:1/other", "connect:rerun+http://",
+                                  "save:", "save:flight.txt", "save:/no/such/folder/f.rrd"])
+def test_parse_target_rejects(spec):
+    with pytest.raises(ValueError) as err:
+        parse_target(spec)
+    msg = str(err.value)
+    assert msg.startswith("--rerun: expected spawn, connect[:ADDR] or save:PATH.rrd, got ")
+    assert repr(spec) in msg
+
+
+def test_bad_options_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="image_every"):
+        RerunTelemetry(f"save:{tmp_path / 'a.rrd'}", image_every=0)
+    with pytest.raises(ValueError, match="jpeg_quality"):
+        RerunTelemetry(f"save:{tmp_path / 'a.rrd'}", jpeg_quality=0)
+
+
+def test_targets_open_the_matching_sink(tmp_path, monkeypatch):
+    import rerun as rr
+    calls = []
+    monkeypatch.setattr(rr.RecordingStream, "connect_grpc",
+                        lambda self, url=None, **kw: calls.append(("connect", url)))
+    monkeypatch.setattr(rr.RecordingStream, "spawn",
+                        lambda self, **kw: calls.append(("spawn", None)))
+    for spec in ("connect:10.1.2.3:9000", "spawn"):
+        tel = RerunTelemetry(spec)        # with the default blueprint
+        tel.flow(0.0, [1.0, 2.0, 3.0], True, 100, 0.1)
+        tel.close(timeout_s=1.0)
+    assert calls == [("connect", "rerun+http://10.1.2.3:9000/proxy"), ("spawn", None)]
+    with RerunTelemetry(("save", str(tmp_path / "tuple.rrd"))) as tel:   # parsed form, blueprint
+        tel.flow(0.5, [1.0, 2.0, 3.0], True, 100, 0.1)
+    assert scalars(read_rrd(tmp_path / "tuple.rrd"), "flow/w/y") == {0.5: 2.0}
+
+
+def test_the_flow_pipeline_hands_over_its_tracked_points(tmp_path):
+    from flightmath.camera import CameraParams
+    from groundstation.flow import FlowPipeline
+
+    from .test_flow_scene import Motion, renderer_for
+
+    motion = Motion(1.5, v_ned=(0.5, 0, 0))
+    rend = renderer_for(motion.height_m)
+    pipe = FlowPipeline(CameraParams())
+    assert pipe.process(rend.render(motion, 0.0), 0.0, motion.attitude(0.0)) is None
+    est = pipe.process(rend.render(motion, DT), DT, motion.attitude(DT))
+    assert est.valid
+    assert est.points_px.shape == est.next_points_px.shape == (est.n_tracked, 2)
+    # 0.5 m/s at 1.5 m, level camera looking down: every point moves fx v dt / d pixels.
+    shift = np.linalg.norm(est.next_points_px - est.points_px, axis=1)
+    expected = CameraParams().fx_px * 0.5 * DT / 1.5
+    assert np.median(shift) == pytest.approx(expected, rel=0.1)
+    dark = pipe.process(np.zeros((480, 640), np.uint8), 2 * DT, motion.attitude(2 * DT))
+    assert not dark.valid and dark.points_px is None          # tracking never ran
+    path = tmp_path / "pipe.rrd"
+    with RerunTelemetry(f"save:{path}", blueprint=False) as tel:
+        tel.frame(est.t_s, None, est.points_px, est.next_points_px)
+    got = values(read_rrd(path), "camera/image/flow", "Arrows2D:vectors")
+    (vectors,) = got.values()
+    assert np.allclose(vectors, 5.0 * (est.next_points_px - est.points_px), atol=1e-4)
