@@ -30,6 +30,7 @@ from collections import deque
 import numpy as np
 
 from .links.lockstep import LinkTimeout, LockstepRadio, LockstepVideo
+from .latency import LatencyLog
 from .links.radio import RadioParams
 from .process import BENCH_TRANSMITTER, TruthPublisher, load_camera, make_sitl, open_uart
 
@@ -73,12 +74,14 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
         from .tumble import HandTumble
         hand = HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
     frames = 0
+    latency = LatencyLog(endpoint)
     try:
         video.wait_client(timeout_s=60.0)
         radio.attach()
         every = max(1, round(sitl.firmware.params.loop_rate_hz / camera_params.frame_rate_hz))
         frames = run(sitl, uart, radio, video, camera, every, truth, args.duration,
-                     args.video_latency_ms / 1000.0, args.compute_ms / 1000.0, hand=hand)
+                     args.video_latency_ms / 1000.0, args.compute_ms / 1000.0, hand=hand,
+                     latency=latency)
     except LinkTimeout as exc:
         print(f"firmware-sim: lockstep stopped: {exc}", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
@@ -87,6 +90,7 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
         print(f"ticks: {sitl.firmware.tick_count} overruns: 0 frames: {frames}",
               file=sys.stderr, flush=True)
         print(f"radio: {radio.stats()}", file=sys.stderr, flush=True)
+        print(latency.summary(), file=sys.stderr, flush=True)
         uart.close()
         radio.close()
         video.close()
@@ -96,7 +100,8 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
 
 
 def run(sitl, uart, radio: LockstepRadio, video: LockstepVideo, camera, every_frame: int, truth,
-        duration_s: float | None, video_latency_s: float, compute_s: float, hand=None) -> int:
+        duration_s: float | None, video_latency_s: float, compute_s: float, hand=None,
+        latency=None) -> int:
     """The lockstep loop (module docstring); returns the number of frames exchanged."""
     truth_every = 4
     pending: deque = deque()           # (due sim time, frame)
@@ -111,6 +116,8 @@ def run(sitl, uart, radio: LockstepRadio, video: LockstepVideo, camera, every_fr
             hand.apply(sitl.world)
         tx = sitl.step(BENCH_TRANSMITTER, rx)
         now = sitl.world.t_s
+        if latency is not None:
+            latency.after_tick()
         if tx:
             uart.write(tx)
             uart.flush()
@@ -123,6 +130,8 @@ def run(sitl, uart, radio: LockstepRadio, video: LockstepVideo, camera, every_fr
             frame = camera.capture(sitl.world)
             if frame is not None:
                 pending.append((frame.t_capture_s + video_latency_s, frame))
+                if latency is not None:
+                    latency.captured(frame.t_capture_s)
         while pending and pending[0][0] <= now + 1e-9:
             _, frame = pending.popleft()
             radio.deliver(now)

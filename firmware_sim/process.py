@@ -150,11 +150,13 @@ class VideoFeed:
         self.server = VideoServer(port=port, latency_s=latency_s)
         self.every = max(1, round(sitl.firmware.params.loop_rate_hz / camera_params.frame_rate_hz))
 
-    def tick(self, sitl: Sitl) -> None:
+    def tick(self, sitl: Sitl, latency=None) -> None:
         if sitl.firmware.tick_count % self.every == 0:
             frame = self.camera.capture(sitl.world)
             if frame is not None:
                 self.server.send(frame)
+                if latency is not None:
+                    latency.captured(frame.t_capture_s)
 
     def close(self) -> None:
         self.server.close()
@@ -163,7 +165,7 @@ class VideoFeed:
 def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOptions,
         tcp: TcpServer | None = None, truth: TruthPublisher | None = None,
         pilot: PilotInput = BENCH_TRANSMITTER, video: VideoFeed | None = None,
-        hand=None) -> int:
+        hand=None, latency=None) -> int:
     """The 100 Hz loop; returns when ``duration_s`` of simulated time passed or on SIGINT.
 
     ``hand`` (e.g. :class:`firmware_sim.tumble.HandTumble`) may move the
@@ -184,6 +186,8 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
             if hand is not None:
                 hand.apply(sitl.world)
             tx = sitl.step(pilot, rx)
+            if latency is not None:
+                latency.after_tick()
             if tx:
                 if uart_ok:
                     try:
@@ -195,7 +199,7 @@ def run(sitl: Sitl, endpoint: Endpoint, uart: serial.Serial, opts: ProcessOption
             if truth_every and sitl.firmware.tick_count % truth_every == 0:
                 truth.publish(sitl)
             if video is not None:
-                video.tick(sitl)
+                video.tick(sitl, latency)
             if not uart_ok and sitl.firmware.tick_count % 50 == 0:
                 try:
                     uart.close()
@@ -270,11 +274,15 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
         hand = HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
         print(f"tumble: from {args.tumble_start:g} s", flush=True)
     opts = ProcessOptions(duration_s=args.duration)
+    from .latency import LatencyLog
+    latency = LatencyLog(endpoint) if video is not None else None
     try:
-        return run(sitl, endpoint, uart, opts, tcp, truth, video=video, hand=hand)
+        return run(sitl, endpoint, uart, opts, tcp, truth, video=video, hand=hand, latency=latency)
     finally:
         st = sitl.clock
         print(f"ticks: {sitl.firmware.tick_count} overruns: {st.overruns}", file=sys.stderr, flush=True)
+        if latency is not None:
+            print(latency.summary(), file=sys.stderr, flush=True)
         if link is not None:
             print(f"radio: {link.stats()}", file=sys.stderr, flush=True)
             link.close()

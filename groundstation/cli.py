@@ -20,6 +20,13 @@
         Calibration (thesis 3.2) and model identification (4.4); see
         ``groundstation.calibrate.commands`` for the details of each.
 
+    groundstation run --connect DEV[,BAUD] --video SRC [--config FILE] [--mission hover|land]
+                      [--rerun spawn|connect[:ADDR]|save:PATH.rrd] [--key FILE] [--tlog FILE]
+                      [--camera FILE] [--vehicle FILE] [--capture-latency-ms MS]
+                      [--max-time S] [--timeout S] [--json]
+        Fly the mission on hardware (or on firmware-sim's port and video):
+        keys h hold, l land, a abort, d disarm, q quit; see ``groundstation.run``.
+
 The flow pipeline and the mission (``groundstation run`` / ``groundstation
 sitl``) come with issues 4 and 5.
 """
@@ -92,6 +99,11 @@ def cmd_sitl(args) -> int:
     return sitl.main(args)
 
 
+def cmd_run(args) -> int:
+    from . import run
+    return run.main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="groundstation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -123,12 +135,55 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--json", action="store_true", help="print one JSON summary line")
     sitl.add_argument("--max-time", type=float, default=120.0,
                       help="wall-clock limit (s); in lockstep also the simulated-time limit")
+    sitl.add_argument("--gains", default=None, metavar="FILE",
+                      help="flow-law gains TOML (groundstation.control.flow_control.FlowGains), "
+                           "e.g. configs/gains_thesis.toml")
+    sitl.add_argument("--rerun", default=None, metavar="spawn|connect[:ADDR]|save:PATH.rrd",
+                      help="live telemetry to Rerun (viewer, running viewer, or a recording)")
     sitl.add_argument("--lockstep", action="store_true",
                       help="the emulator steps with the ground station: repeatable, as fast as "
                            "the machine allows")
     sitl.set_defaults(func=cmd_sitl)
+    _add_run_parser(sub)
     _add_calibrate_parsers(sub)
     return parser
+
+
+def _add_run_parser(sub) -> None:
+    configs = Path(__file__).resolve().parent.parent / "configs"
+    run = sub.add_parser("run", help="fly the mission on hardware (serial radio + video)",
+                         description="Fly the mission: take off, hover on flow, land (or hover "
+                                     "until told).  Keys (stdin): h hold, l land, a abort (the "
+                                     "vehicle's LAND mode), d disarm, q quit; Ctrl-C aborts, "
+                                     "twice exits.  Exit 0: mission done, 1: aborted or "
+                                     "stopped early, 2: error.")
+    run.add_argument("--connect", required=True, metavar="DEV[,BAUD]",
+                     help="serial device (default 57600 baud), tcp:HOST:PORT or udp:HOST:PORT")
+    run.add_argument("--video", required=True, metavar="SRC",
+                     help="capture device (0, usb:0, /dev/video0), video file, image folder or "
+                          "sitl:HOST:PORT")
+    run.add_argument("--config", default=str(configs / "groundstation.toml"), metavar="FILE",
+                     help="ground-station TOML: [mission] and [gains] tables "
+                          "(default configs/groundstation.toml)")
+    run.add_argument("--mission", choices=["hover", "land"], default=None,
+                     help="overrides the config's mission.mission")
+    run.add_argument("--camera", default=str(configs / "camera.toml"), metavar="FILE",
+                     help="camera intrinsics (default configs/camera.toml)")
+    run.add_argument("--vehicle", default=str(configs / "vehicle.toml"), metavar="FILE",
+                     help="airframe and rotors (default configs/vehicle.toml)")
+    run.add_argument("--rerun", default=None, metavar="spawn|connect[:ADDR]|save:PATH.rrd",
+                     help="live telemetry to Rerun (viewer, running viewer, or a recording)")
+    run.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
+    run.add_argument("--tlog", default=None, metavar="FILE",
+                     help="record every packet (MAVProxy .tlog format)")
+    run.add_argument("--capture-latency-ms", type=float, default=0.0, metavar="MS",
+                     help="USB capture: exposure to grab delay subtracted from frame times")
+    run.add_argument("--max-time", type=float, default=None, metavar="S",
+                     help="wall-clock limit of the flight; at it the vehicle is put in LAND mode")
+    run.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                     help="seconds to wait for a heartbeat (default 5)")
+    run.add_argument("--json", action="store_true", help="print one JSON summary line at the end")
+    run.set_defaults(func=cmd_run)
 
 
 def _add_calibrate_parsers(sub) -> None:

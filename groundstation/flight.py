@@ -19,6 +19,7 @@ loop reads no other clock than the client's.
 from __future__ import annotations
 
 import math
+import queue
 import time
 from dataclasses import dataclass, field
 
@@ -59,7 +60,7 @@ class FlightLoop:
         self.last_flow_t: float | None = None
         self.odo = None
         self.log = FlightLog()
-        self.operator: str | None = None   # set from another thread (keyboard)
+        self._operator: queue.SimpleQueue = queue.SimpleQueue()   # keyboard thread -> loop
         self._last_setpoint = None
         self._q_flow = None
         self._t_flow = None
@@ -74,6 +75,20 @@ class FlightLoop:
         self._disarm_sent_s = -math.inf
         self._streams_sent_s = -math.inf
         self._spool_from: float | None = None
+        self.odo_h0 = math.nan
+        self._t_frame: float | None = None   # capture time (vehicle) of the frame in hand
+        self.telemetry = None       # e.g. groundstation.telemetry.RerunTelemetry
+        self._frames_published = 0
+
+    @property
+    def operator(self) -> None:
+        return None
+
+    @operator.setter
+    def operator(self, command: str | None) -> None:
+        """``loop.operator = "hold"|"land"|"abort"|"disarm"`` from any thread."""
+        if command is not None:
+            self._operator.put(command)
 
     def _observe(self, now: float, est) -> ms.Observation:
         flow_valid = bool(est is not None and est.valid)
@@ -81,7 +96,10 @@ class FlightLoop:
         st = c.vehicle_state
         att = c.latest_with_time("ATTITUDE_QUATERNION")
         sonar = c.latest_with_time("DISTANCE_SENSOR")
-        op, self.operator = self.operator, None
+        try:
+            op = self._operator.get_nowait()    # one command a frame; none is ever lost
+        except queue.Empty:
+            op = None
         return ms.Observation(
             t_s=now, connected=st is not None, armed=bool(st and st.armed),
             mode=st.mode_name if st else "", synced=c.timesync_synced,
@@ -204,6 +222,7 @@ class FlightLoop:
             lag = self.attitude_lag_s
             t_frame = (frame.t_vehicle_s if frame.t_vehicle_s is not None
                        else c.host_to_vehicle_s(frame.t_host_s))
+            self._t_frame = t_frame
             att = c.attitude_at_vehicle_s(t_frame + lag)
             waited = 0.0
             while att is None and waited < self.telemetry_wait_s:
@@ -230,6 +249,7 @@ class FlightLoop:
                "latency_s": None if frame is None else now - frame.t_host_s}
         if on_flow and not flow_valid and self._last_setpoint is not None:
             c.send_attitude_setpoint(*self._last_setpoint)   # ride out a bad frame
+        u = sp = None
         if on_flow and flow_valid:
             dt = 1.0 / 25.0 if self.last_flow_t is None else min(max(est.t_s - self.last_flow_t, 1e-3), 0.2)
             self.last_flow_t = est.t_s
@@ -246,10 +266,45 @@ class FlightLoop:
                                              0.9 * self.vehicle.max_collective_thrust_n)
             self._sat = sp.saturated_axes
             self._last_setpoint = (sp.q, sp.thrust_n / self.vehicle.max_collective_thrust_n)
-            c.send_attitude_setpoint(*self._last_setpoint)
-            self.odo = odometry.start(est.t_s, est.w_ned) if self.odo is None else \
-                odometry.update(self.odo, est.t_s, est.w_ned)
+            c.send_attitude_setpoint(*self._last_setpoint, t_ref_vehicle_s=self._t_frame)
+            if self.odo is None:
+                self.odo, self.odo_h0 = odometry.start(est.t_s, est.w_ned), h
+            else:
+                self.odo = odometry.update(self.odo, est.t_s, est.w_ned)
             row.update(w=est.w_ned.tolist(), u=u.tolist(), thrust_n=sp.thrust_n,
                        h_ratio=self.odo.h_ratio, sonar_m=h)
         self.log.rows.append(row)
+        if self.telemetry is not None:
+            self._publish(frame, est, u, sp)
         return self.state.phase != ms.Phase.DONE
+
+    def _publish(self, frame, est, u, sp) -> None:
+        """One frame's worth of live telemetry (Rerun), on the vehicle clock."""
+        c, tel = self.client, self.telemetry
+        t = est.t_s if est is not None else c.host_to_vehicle_s(c.now_s()) if c.timesync_synced else None
+        if t is None:
+            return
+        tel.phase(t, self.state.phase.value)
+        if frame is not None:
+            tel.frame(t, frame.image, getattr(est, "points_px", None),
+                      getattr(est, "next_points_px", None))
+        if est is not None:
+            tel.flow(t, est.w_ned, est.valid, est.n_inliers, est.residual_rms_px)
+        if sp is not None:
+            tel.setpoint(t, u, sp.q, sp.thrust_n)
+        att = c.latest("ATTITUDE_QUATERNION")
+        if att is not None:
+            tel.attitude(t, (att.q1, att.q2, att.q3, att.q4))
+        sonar = self._sonar_height_m(c.latest("DISTANCE_SENSOR"))
+        flow_h = flow_pos = None
+        if self.odo is not None and self.odo_h0 == self.odo_h0:
+            flow_h = self.odo_h0 * self.odo.h_ratio
+            flow_pos = [*(self.odo_h0 * self.odo.position_over_h0), -flow_h]
+        tel.heights(t, sonar_m=sonar, flow_m=flow_h)
+        tel.positions(t, est_ned=flow_pos)
+        servo = c.latest("SERVO_OUTPUT_RAW")
+        if servo is not None:
+            tel.motors(t, (servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw))
+        self._frames_published += 1
+        if self._frames_published % 25 == 1:
+            tel.link(t, c.link_report())

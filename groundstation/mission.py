@@ -87,7 +87,7 @@ class MissionParams:
                                   doc="w_z falling this much in one frame at the deck: impact "
                                       "(in the air the law moves it by < 0.1 a frame)")
     still_flow_1_s: float = spec(0.04, gt=0.0, le=1.0, unit="1/s",
-                                 doc="w_z below this: not closing (the law holds w* = 0.1)")
+                                 doc="|w_z| below this: riding the deck (the law holds w* = 0.1)")
     touchdown_release_m: float = spec(0.08, gt=0.0, le=1.0, unit="m",
                                       doc="sonar this far above touchdown height: not landed")
     spool_down_thrust: float = spec(0.3, ge=0.0, lt=1.0,
@@ -143,14 +143,15 @@ def _go(state: MissionState, phase: Phase, t: float, why: str, **kw) -> MissionS
 def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> MissionState:
     """Update the two contact counters: new sonar readings at touchdown
     height in a row, and flow frames in a row that show no closing speed
-    (``w_z < still_flow``: still, or pushed up by a rising deck) while the
-    sonar reads touchdown height."""
+    (``|w_z| < still_flow``; a deck falling away shows w_z < 0, not contact)
+    while the sonar reads touchdown height, and whether the closing speed
+    stopped at once this frame (an impact: a rising deck hitting the gear)."""
     low = obs.sonar_m <= p.touchdown_height_m
     if obs.sonar_t_s != state.sonar_t_s:
         state = replace(state, sonar_t_s=obs.sonar_t_s,
                         contact_readings=state.contact_readings + 1 if low else 0)
     valid = obs.flow_valid and obs.w_z is not None
-    still = low and valid and obs.w_z < p.still_flow_1_s
+    still = low and valid and abs(obs.w_z) < p.still_flow_1_s
     impact = (low and valid and state.last_w_z is not None
               and state.last_w_z - obs.w_z > p.impact_drop_1_s)
     return replace(state, still_frames=state.still_frames + 1 if still else 0,

@@ -70,6 +70,11 @@ class TruthRecorder:
                     if "ATT" not in row and self._att is not None:
                         row["ATT"] = self._att
 
+    def latest(self) -> dict | None:
+        """The newest complete truth row (for live telemetry), or None."""
+        rows = [k for k, v in list(self.rows.items())[-8:] if len(v) >= 5]
+        return dict(self.rows[max(rows)], t=max(rows) * 1e-6) if rows else None
+
     def table(self) -> dict[str, np.ndarray]:
         keys = sorted(k for k, v in self.rows.items() if len(v) >= 5)
         t = np.array(keys) * 1e-6
@@ -132,6 +137,15 @@ def _touchdown(t, vel, deck, height, gear, t_land: float) -> dict:
     return out
 
 
+def _publish_truth(tel, row: dict | None) -> None:
+    """SITL only: the true height above the deck and position relative to its centre."""
+    if row is None:
+        return
+    pos, deck, centre = row["TRUTH_POS"], row["TRUTH_DECK"], row["TRUTH_DCEN"]
+    tel.heights(row["t"], true_m=-pos[2] - deck[0])
+    tel.positions(row["t"], true_ned=(pos[0] - centre[0], pos[1] - centre[1], pos[2] + deck[0]))
+
+
 def _start_emulator(cmd: list[str]) -> tuple[subprocess.Popen, dict[str, str]]:
     """Start ``firmware-sim`` and read the ports it prints (``name: value`` lines)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -150,7 +164,7 @@ def _start_emulator(cmd: list[str]) -> tuple[subprocess.Popen, dict[str, str]]:
 
 def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool = False,
         lockstep: bool = False, video_latency_ms: float = 40.0, compute_ms: float = 10.0,
-        gains: FlowGains | None = None) -> dict:
+        gains: FlowGains | None = None, rerun: str | None = None) -> dict:
     """Fly the scenario's mission against ``firmware-sim`` in its own process.
 
     ``max_time_s`` bounds the wall-clock time; in lockstep the mission also
@@ -186,8 +200,13 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                 source.attach_lockstep(LockstepPeer(client, clock))
             loop = FlightLoop(client, source, FlowPipeline(camera), vehicle, gains or FlowGains(),
                               mission, lockstep=lockstep)
+            if rerun:
+                from .telemetry import RerunTelemetry
+                loop.telemetry = RerunTelemetry(rerun)
             while time.monotonic() - start < max_time_s:
                 more = loop.step()
+                if loop.telemetry is not None:
+                    _publish_truth(loop.telemetry, truth.latest())
                 name = loop.state.phase.value
                 t_v = client.host_to_vehicle_s(client.now_s()) if client.timesync_synced else 0.0
                 if not phases or phases[-1][1] != name:
@@ -197,24 +216,34 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                 if not more or (lockstep and client.now_s() > max_time_s):
                     break
                 if (mission.mission == "hover" and name == Phase.HOVER.value
-                        and t_v - phases[-1][0] >= mission.hover_s):
+                        and t_v - phases[-1][0] >= mission.hover_s + 0.2):
                     break        # a hover mission hovers until told: here, hover_s
             if not lockstep:
                 time.sleep(0.3)      # the last truth samples
             source.close()
+            if loop.telemetry is not None:
+                loop.telemetry.close()
     finally:
         proc.terminate()
         _, err = proc.communicate(timeout=10)
         truth.close()
     touched = any(p == Phase.TOUCHDOWN.value for _, p in phases)
-    misses = None
+    misses = ticks = None
+    latency = {}
     for line in err.splitlines():
         if line.startswith("ticks:"):
+            ticks = int(line.split()[1])
             misses = int(line.split("overruns:")[1].split()[0])
+        elif line.startswith("latency:") and "median" in line:
+            f = line.split()
+            latency = {"latency_sim_ms": float(f[f.index("sim_ms") + 2]),
+                       "latency_wall_ms": float(f[f.index("wall_ms") + 2])}
         elif line.startswith("firmware-sim:") and verbose:
             print(line, file=sys.stderr)
     table = truth.table()
     summary = summarise(table, phases, touched, time.monotonic() - start, misses)
+    summary["ticks"] = ticks
+    summary.update(latency)
     summary["phases"] = [f"{t:.2f} {p}" for t, p in phases]
     summary["mission_log"] = list(loop.state.log) if loop else []
     summary["flow_rows"] = loop.log.rows if loop else []
@@ -228,8 +257,12 @@ def main(args) -> int:
         print(f"groundstation sitl: {scenario} is not a scenario folder "
               "(needs world.toml and mission.toml)", file=sys.stderr)
         return 2
+    if args.rerun:
+        from .telemetry import parse_target
+        parse_target(args.rerun)          # a bad --rerun fails before anything starts
+    gains = load(Path(args.gains), FlowGains) if args.gains else None
     summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
-                  lockstep=args.lockstep)
+                  lockstep=args.lockstep, rerun=args.rerun, gains=gains)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k not in ("mission_log", "flow_rows", "truth")}))
     else:

@@ -16,7 +16,7 @@ words in a STATUSTEXT.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 
 from flightmath.mavlink_codec import make_codec, mavlink
 from flightmath.params import ConfigError
@@ -65,6 +65,9 @@ class Endpoint:
         for name, hz in DEFAULT_RATES_HZ.items():
             self.intervals[name] = max(1, round(100 / hz))
         self.counters: Counter = Counter()
+        # (time_boot_ms the sender gave, boot ms when applied) per accepted
+        # setpoint; bounded, so a long flight cannot grow it without limit.
+        self.setpoint_log: deque = deque(maxlen=100_000)
         self._out: list[bytes] = []
         self._said = 0
         self._setpoint_reported = False
@@ -190,6 +193,9 @@ class Endpoint:
         else:
             self.counters["setpoints_accepted"] += 1
             self.fw.set_attitude_target(q, msg.thrust)
+            # The sender's time_boot_ms: the ground station puts the capture
+            # time of the frame the setpoint answers there (loop latency).
+            self.setpoint_log.append((msg.time_boot_ms, self._boot_ms()))
 
     def _reject_setpoint(self, why: str) -> None:
         self.counters["setpoints_rejected"] += 1

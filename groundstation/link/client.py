@@ -249,11 +249,15 @@ class VehicleClient:
             ts1 = self._timesync.make_request(self._clock())
         self.send(mavlink.MAVLink_timesync_message(0, ts1))
 
-    def send_attitude_setpoint(self, q, thrust_0_1: float, body_rates=None) -> None:
+    def send_attitude_setpoint(self, q, thrust_0_1: float, body_rates=None,
+                               t_ref_vehicle_s: float | None = None) -> None:
         """SET_ATTITUDE_TARGET: attitude ``q`` (w, x, y, z, body->NED) and thrust in [0, 1].
 
         With ``body_rates`` None the rate fields are flagged ignored; otherwise
-        they are feed-forward body rates in rad/s.
+        they are feed-forward body rates in rad/s.  ``t_ref_vehicle_s`` goes in
+        ``time_boot_ms``: the vehicle time of the camera frame this setpoint
+        answers, so the vehicle side can measure the whole loop's latency (the
+        field is the sender's timestamp; ArduPilot does not use it).
         """
         q = np.asarray(q, dtype=float)
         norm = float(np.linalg.norm(q)) if q.shape == (4,) else float("nan")
@@ -272,7 +276,8 @@ class VehicleClient:
                 raise ValueError(f"body_rates must be 3 finite rad/s values, got {body_rates!r}")
             mask = 0
         q = q / norm
-        t_ms = int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF
+        t_ms = (int(round(t_ref_vehicle_s * 1000.0)) if t_ref_vehicle_s is not None
+                else int((self._clock() - self._t0) * 1000.0)) & 0xFFFFFFFF
         self.send(mavlink.MAVLink_set_attitude_target_message(
             t_ms, self.target_system, self.target_component, mask, [float(v) for v in q],
             rates[0], rates[1], rates[2], float(thrust_0_1)))
