@@ -218,9 +218,11 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                 if (mission.mission == "hover" and name == Phase.HOVER.value
                         and t_v - phases[-1][0] >= mission.hover_s + 0.2):
                     break        # a hover mission hovers until told: here, hover_s
-            if not lockstep:
-                time.sleep(0.3)      # the last truth samples
-            source.close()
+            # The last truth samples are in flight on UDP.  In lockstep the
+            # last frame is left unanswered, so the emulator stops exactly
+            # there (the same tick every run) instead of running on a frame.
+            time.sleep(0.3)
+            source.close(ack=not lockstep)
             if loop.telemetry is not None:
                 loop.telemetry.close()
     finally:

@@ -84,13 +84,27 @@ def test_a_fixed_landing_gain_oscillates_near_the_deck_and_the_schedule_does_not
         assert descent_jitter(static_landing, *band) < 0.02, band   # scheduled: smooth
 
 
-def test_the_same_seed_twice_is_the_same_flight(static_landing):
-    again = fly("land_static")
+def test_the_same_seed_twice_is_the_same_flight_and_telemetry_records_it(static_landing, tmp_path):
+    """The rerun also records live telemetry (which must not change the flight)."""
+    from tests.groundstation.test_rerun_log import read_rrd, scalars
+    rrd = tmp_path / "flight.rrd"
+    again = sitl.run(SCENARIOS / "land_static", seed=0, lockstep=True, max_time_s=120.0,
+                     rerun=f"save:{rrd}")
     first = {k: v for k, v in static_landing.items() if k not in WALL_CLOCK_KEYS}
     second = {k: v for k, v in again.items() if k not in WALL_CLOCK_KEYS}
     assert _summary(first) == _summary(second)
     assert first["flow_rows"] == second["flow_rows"]   # every frame's flow, bit for bit
     assert first["truth"] == second["truth"]
+    rec = read_rrd(rrd)
+    for entity in ("camera/image", "camera/image/points", "control/thrust_n", "height/sonar",
+                   "height/flow", "height/true", "position/true/x", "motors/1", "link/rx_Bps",
+                   "mission/phase", "world/vehicle", "attitude/roll_deg"):
+        assert "/" + entity in rec, entity
+    wz = scalars(rec, "flow/w/z")
+    flown = [(round(r["t_frame"], 9), r["w"][2]) for r in again["flow_rows"] if r.get("w")]
+    assert len(flown) > 500
+    for t, w in flown:                 # what the laws flew on is what the recording shows
+        assert wz[t] == pytest.approx(w, abs=1e-9)
 
 
 def test_landing_on_the_oscillating_platform_without_a_bounce():

@@ -167,30 +167,51 @@ def distort_normalized(x, y, dist):
 
 
 def undistort_normalized(xd, yd, dist, iterations: int = 30):
-    """Invert :func:`distort_normalized` by Newton's method (vectorised)."""
+    """Invert :func:`distort_normalized` by Newton's method (vectorised).
+
+    Worked in blocks of ``_NEWTON_BLOCK`` points (the temporaries of a 640x480 image at
+    once would be ~60 MB), every block taking the same steps: each iteration updates
+    every point, and the iterations stop when the largest residual over all points was
+    below 1e-12, as for the whole array at once (the result is the same to the bit).
+    """
     k1, k2, p1, p2, k3 = dist
-    x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
+    xd, yd = np.broadcast_arrays(np.asarray(xd, dtype=float), np.asarray(yd, dtype=float))
+    shape = xd.shape
+    xd, yd = xd.reshape(-1), yd.reshape(-1)
+    x, y = xd.copy(), yd.copy()
+    blocks = [slice(i, i + _NEWTON_BLOCK) for i in range(0, x.size, _NEWTON_BLOCK)]
     for _ in range(iterations):
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d radial / d r2
-        fx, fy = distort_normalized(x, y, dist)
-        ex, ey = fx - xd, fy - yd
-        j11 = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
-        j12 = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
-        j21 = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
-        j22 = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
-        det = j11 * j22 - j12 * j21
-        x = x - (j22 * ex - j12 * ey) / det
-        y = y - (j11 * ey - j21 * ex) / det
-        if max(np.abs(ex).max(), np.abs(ey).max()) < 1e-12:
+        worst = []
+        for b in blocks:
+            xb, yb, xdb, ydb = x[b], y[b], xd[b], yd[b]
+            r2 = xb * xb + yb * yb
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d radial / d r2
+            fx, fy = distort_normalized(xb, yb, dist)
+            ex, ey = fx - xdb, fy - ydb
+            j11 = radial + 2 * xb * xb * d_radial + 2 * p1 * yb + 6 * p2 * xb
+            j12 = 2 * xb * yb * d_radial + 2 * p1 * xb + 2 * p2 * yb
+            j21 = 2 * xb * yb * d_radial + 2 * p1 * xb + 2 * p2 * yb
+            j22 = radial + 2 * yb * yb * d_radial + 6 * p1 * yb + 2 * p2 * xb
+            det = j11 * j22 - j12 * j21
+            nx = xb - (j22 * ex - j12 * ey) / det
+            ny = yb - (j11 * ey - j21 * ex) / det
+            x[b], y[b] = nx, ny
+            worst += [np.abs(ex).max(), np.abs(ey).max()]
+        if np.max(worst) < 1e-12:           # np.max: a NaN residual never stops it
             break
-    fx, fy = distort_normalized(x, y, dist)
-    worst = max(np.abs(fx - xd).max(), np.abs(fy - yd).max())
+    worst = []
+    for b in blocks:
+        fx, fy = distort_normalized(x[b], y[b], dist)
+        worst += [np.abs(fx - xd[b]).max(), np.abs(fy - yd[b]).max()]
+    worst = float(np.max(worst))
     if not worst < 1e-9:
         raise ValueError(f"the distortion model cannot be inverted over the image "
                          f"(residual {worst:.3g}); is it monotonic out to the corners?")
-    return x, y
+    return x.reshape(shape), y.reshape(shape)
+
+
+_NEWTON_BLOCK = 1 << 15
 
 
 def _clip_polygon(points: np.ndarray, g) -> np.ndarray:
@@ -651,36 +672,75 @@ class _Atlas:
     Items are stacked in columns: the floor levels (each with two extra wrapped columns and
     rows, so a bilinear tap just past the tile's end reads its start), the deck levels, and
     two 4x4 blocks of the background and side greys.  ``*_xy``: each item's top-left corner.
+
+    Memory: the atlas is the only full copy of the textures (the surfaces' ``levels`` are
+    views of it).  It is laid out from the level shapes alone (:meth:`layout`), and the
+    floor pyramid is built straight into it from the tile (:meth:`build_floor`), one level
+    at a time, so that no tiled or padded copy of the floor is ever made.
     """
 
-    def __init__(self, floor: _Surface, decks, keys, background_grey, side_grey):
-        items = [(("floor", k), np.pad(lv, ((0, 2), (0, 2)), mode="wrap"))
-                 for k, lv in enumerate(floor.levels)]
-        for key, surf in zip(keys, decks):
-            items += [(("deck", key, k), lv) for k, lv in enumerate(surf.levels)]
-        items += [(("bg",), np.full((4, 4), background_grey, np.uint8)),
-                  (("side",), np.full((4, 4), side_grey, np.uint8))]
-        height = max(a.shape[0] for _, a in items)
+    @staticmethod
+    def layout(floor_shapes, decks):
+        """``floor_shapes``: (rows, cols) per floor level; ``decks``: (key, level shapes).
+        Returns (top-left corner per item, height, width); raises if too big for remap."""
+        items = [(("floor", k), (r + 2, c + 2)) for k, (r, c) in enumerate(floor_shapes)]
+        for key, shapes in decks:
+            items += [(("deck", key, k), tuple(shp)) for k, shp in enumerate(shapes)]
+        items += [(("bg",), (4, 4)), (("side",), (4, 4))]
+        height = max(shp[0] for _, shp in items)
         where, x, y, col_w = {}, 0, 0, 0
-        for key, a in items:
-            if y + a.shape[0] > height:
+        for key, shp in items:
+            if y + shp[0] > height:
                 x, y, col_w = x + col_w, 0, 0
             where[key] = (x, y)
-            y += a.shape[0]
-            col_w = max(col_w, a.shape[1])
+            y += shp[0]
+            col_w = max(col_w, shp[1])
         width = x + col_w
         if max(width, height) >= 32767:
             raise ValueError(f"the textures need a {width}x{height} atlas; cv2.remap takes "
                              "sources under 32767 px a side: use smaller textures")
+        return where, height, width
+
+    def __init__(self, floor_shapes, decks, background_grey, side_grey):
+        where, height, width = self.layout(floor_shapes, decks)
         self.image = np.zeros((height, width), np.uint8)
-        for key, a in items:
+        self._where = where
+        self._floor_shapes = [tuple(shp) for shp in floor_shapes]
+        for key, grey in ((("bg",), background_grey), (("side",), side_grey)):
             x, y = where[key]
-            self.image[y:y + a.shape[0], x:x + a.shape[1]] = a
-        self.floor_xy = [where[("floor", k)] for k in range(len(floor.levels))]
-        self.deck_xy = {key: [where[("deck", key, k)] for k in range(len(surf.levels))]
-                        for key, surf in zip(keys, decks)}
+            self.image[y:y + 4, x:x + 4] = grey
+        self.floor_xy = [where[("floor", k)] for k in range(len(floor_shapes))]
+        self.deck_xy = {key: [where[("deck", key, k)] for k in range(len(shapes))]
+                        for key, shapes in decks}
         self.bg_xy = tuple(c + 1.5 for c in where[("bg",)])
         self.side_xy = tuple(c + 1.5 for c in where[("side",)])
+
+    def _view(self, key, shape):
+        x, y = self._where[key]
+        return self.image[y:y + shape[0], x:x + shape[1]]
+
+    def build_floor(self, tile: np.ndarray, reps: int, max_levels: int) -> list[np.ndarray]:
+        """Level 0 is ``np.tile(tile, (reps, reps))``, the others its pyramid, each with the
+        wrapped border of ``np.pad(level, ((0, 2), (0, 2)), mode="wrap")``: made in place.
+        Returns the levels (views, without the border)."""
+        views = [self._view(("floor", k), shp) for k, shp in enumerate(self._floor_shapes)]
+        rows, cols = tile.shape
+        for i in range(reps):
+            for j in range(reps):
+                views[0][i * rows:(i + 1) * rows, j * cols:(j + 1) * cols] = tile
+        textures.mip_pyramid(views[0], max_levels, periodic=True, out=views)
+        for k, (rows, cols) in enumerate(self._floor_shapes):
+            a = self._view(("floor", k), (rows + 2, cols + 2))
+            a[rows:, :cols] = a[np.arange(rows, rows + 2) % rows, :cols]
+            a[:, cols:] = a[:, np.arange(cols, cols + 2) % cols]
+        return views
+
+    def put_deck(self, key, levels) -> list[np.ndarray]:
+        """Copy a deck's levels in; returns them as views of the atlas."""
+        views = [self._view(("deck", key, k), lv.shape) for k, lv in enumerate(levels)]
+        for v, lv in zip(views, levels):
+            v[...] = lv
+        return views
 
 
 class Camera:
@@ -692,10 +752,11 @@ class Camera:
         self.rng = np.random.default_rng(0) if rng is None else rng
         self._r_bc = np.asarray(camera.r_body_from_camera, dtype=float)
         self._build_distortion_map()
-        self._floor = self._build_floor(scene.floor)
         self._decks: dict[float, _Surface] = {}
-        self._atlas: _Atlas | None = None
         self._atlas_decks: list[float] = []
+        self._atlas: _Atlas | None = None
+        self._floor = self._build_floor(scene.floor)
+        self._new_atlas()
         n = camera.width_px * camera.height_px
         self._mx, self._my = np.empty(n, np.float32), np.empty(n, np.float32)
         self._mixed = np.empty(n, np.uint8)
@@ -783,6 +844,9 @@ class Camera:
         self._shadow_v = np.ascontiguousarray((vv - oy).reshape(-1)[idx], dtype=np.float32)
 
     def _build_floor(self, p: FloorParams) -> _Surface:
+        """The floor surface; its levels are made in the atlas (:meth:`_new_atlas`) from the
+        tile, kept as ``_floor_tile`` (for a procedural floor, the array ``textures``
+        caches)."""
         if p.texture == "procedural":
             tile = textures.procedural_floor(p.seed, p.size_px, p.texel_m, p.feature_min_m,
                                              p.feature_max_m)
@@ -792,9 +856,28 @@ class Camera:
         # view is centred by whole-tile shifts, and wrapped on the repeats only when needed.
         tile_m = max(tile.shape) * p.texel_m
         reps = max(2, min(math.ceil(FLOOR_SPAN_M / tile_m), 4096 // max(tile.shape)))
-        levels = textures.mip_pyramid(np.tile(tile, (reps, reps)), self.scene.mip_levels,
-                                      periodic=True)
-        return _Surface(levels, p.texel_m, p.texel_m, tile.shape, reps)
+        self._floor_tile = tile
+        self._floor_shapes = textures.mip_shapes((reps * tile.shape[0], reps * tile.shape[1]),
+                                                 self.scene.mip_levels, periodic=True)
+        return _Surface(None, p.texel_m, p.texel_m, tile.shape, reps)
+
+    def _new_atlas(self):
+        """The atlas for the floor and every deck in ``_atlas_decks``.  The old one is
+        dropped before the new one is allocated (so the two never coexist): the decks'
+        levels are copied out of it first (they are small), the floor's remade from the
+        tile (as fast as copying them)."""
+        decks = [(h, self._deck(h)) for h in self._atlas_decks]
+        _Atlas.layout(self._floor_shapes, [(h, [lv.shape for lv in s.levels]) for h, s in decks])
+        for _, surf in decks:
+            surf.levels = [np.array(lv) for lv in surf.levels]
+        self._atlas = self._floor.levels = None
+        atlas = _Atlas(self._floor_shapes, [(h, [lv.shape for lv in s.levels]) for h, s in decks],
+                       self.scene.background_grey, self.scene.platform.side_grey)
+        self._floor.levels = atlas.build_floor(self._floor_tile, self._floor.repeats,
+                                               self.scene.mip_levels)
+        for h, surf in decks:
+            surf.levels = atlas.put_deck(h, surf.levels)
+        self._atlas = atlas
 
     def _deck(self, half_m: float) -> _Surface:
         surf = self._decks.get(half_m)
@@ -935,12 +1018,12 @@ class Camera:
         """The atlas holding the floor, every deck seen so far and this one."""
         if half_m is not None and half_m not in self._atlas_decks:
             self._deck(half_m)
-            self._atlas_decks.append(half_m)
-            self._atlas = None
-        if self._atlas is None:
-            self._atlas = _Atlas(self._floor, [self._deck(h) for h in self._atlas_decks],
-                                 self._atlas_decks, self.scene.background_grey,
-                                 self.scene.platform.side_grey)
+            try:
+                self._atlas_decks.append(half_m)
+                self._new_atlas()
+            except ValueError:
+                self._atlas_decks.pop()
+                raise
         return self._atlas
 
     def _frame_params(self, p, q, t_s, platform):

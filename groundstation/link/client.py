@@ -56,6 +56,7 @@ DEFAULT_STREAM_RATES_HZ = {
     "DISTANCE_SENSOR": 20.0,       # sonar height
     "SCALED_IMU": 10.0,            # raw accel/gyro/mag for monitoring
     "SYS_STATUS": 1.0,             # battery, sensor health
+    "SERVO_OUTPUT_RAW": 5.0,       # motor outputs (live telemetry; the b identification)
 }
 PARAM_INDEX_NONE = 65535  # PARAM_VALUE answering a PARAM_SET carries index -1
 

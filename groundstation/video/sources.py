@@ -311,11 +311,14 @@ class SitlSource(FrameSource):
         self._last_seq = seq
         return img, t_host, seq, t_vehicle_us * 1e-6
 
-    def close(self):
-        try:
-            self.ack()
-        except OSError:
-            pass
+    def close(self, ack: bool = True):
+        """Close the stream; a lockstep frame still unanswered is acknowledged
+        unless ``ack`` is False (the simulation then stays where it is)."""
+        if ack:
+            try:
+                self.ack()
+            except OSError:
+                pass
         self._sock.close()
 
 

@@ -238,7 +238,8 @@ def test_streams_are_requested_by_message_interval(session):
     assert peer.intervals == {mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 20_000,
                               mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 50_000,
                               mavlink.MAVLINK_MSG_ID_SCALED_IMU: 100_000,
-                              mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1_000_000}
+                              mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1_000_000,
+                              mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 200_000}
 
 
 def test_attitude_setpoints(session):
@@ -305,7 +306,7 @@ def test_gcs_heartbeat_at_1_hz_then_close_and_the_tlog(session):
         (m,) = parser.parse_buffer(packet)
         seen[(m.get_type(), m.get_srcSystem())] += 1
     assert seen[("HEARTBEAT", 255)] == len(beats) or seen[("HEARTBEAT", 255)] == len(beats) + 1
-    assert seen[("HEARTBEAT", 1)] > 10 and seen[("COMMAND_ACK", 1)] == 7
+    assert seen[("HEARTBEAT", 1)] > 10 and seen[("COMMAND_ACK", 1)] == 8
     assert seen[("PARAM_VALUE", 1)] >= 80 and seen[("COMMAND_LONG", 255)] >= 10
 
 
