@@ -250,10 +250,11 @@ class Endpoint:
         for _ in range(min(2, len(self._param_queue))):
             self._send(self._param_value(self._param_queue.pop(0)))
         st = self.fw.status
-        while self._said < len(st.messages):
-            text = st.messages[self._said]
-            self._said += 1
-            self._statustext(M.MAV_SEVERITY_INFO, text)
+        if self._said < st.messages_total:
+            new = min(st.messages_total - self._said, len(st.messages))  # older ones are gone
+            for text in list(st.messages)[len(st.messages) - new:]:
+                self._statustext(M.MAV_SEVERITY_INFO, text)
+            self._said = st.messages_total
         out, self._out = b"".join(self._out), []
         return out
 

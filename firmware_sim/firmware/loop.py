@@ -9,6 +9,7 @@ the magnetometer is read every ``loop/mag`` ticks, the sonar every
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,8 @@ from .sticks import Sticks, stabilize_setpoint, sticks_from_rc, throttle_thrust
 
 # ArduCopter's six flight-mode PWM bands on channel 5.
 _MODE_BANDS_US = (1230, 1360, 1490, 1620, 1749)
+
+MESSAGES_KEPT = 256      # status texts the firmware keeps for its STATUSTEXT sender
 
 
 @dataclass
@@ -55,7 +58,10 @@ class FirmwareStatus:
     mag_reads: int = 0            # sub-rate task runs that found a new sample
     sonar_reads: int = 0
     last_message: str = ""
-    messages: list[str] = field(default_factory=list)
+    # The last MESSAGES_KEPT texts (a long flight must not grow without bound);
+    # messages_total counts every one, so a reader can tell what it missed.
+    messages: deque = field(default_factory=lambda: deque(maxlen=MESSAGES_KEPT))
+    messages_total: int = 0
 
 
 class Firmware:
@@ -312,6 +318,7 @@ class Firmware:
 
     def _say(self, text: str) -> None:
         self.status.messages.append(text)
+        self.status.messages_total += 1
         self.status.last_message = text
 
     def _setpoint(self) -> tuple[np.ndarray, float]:

@@ -306,3 +306,21 @@ def test_parser_survives_random_and_mutated_packets(seed):
     h.ep.receive(h.pending)
     h.pending = b""
     assert h.ep.counters["tx_packets"] >= before + 2   # SYSTEM_TIME and its COMMAND_ACK
+
+
+def test_status_texts_are_bounded_and_the_newest_still_go_out():
+    """A flight that says more than MESSAGES_KEPT texts between two ticks keeps
+    only the newest; the sender skips the lost ones instead of indexing past them."""
+    from firmware_sim.firmware.loop import MESSAGES_KEPT
+    h = Harness()
+    h.tick(2)
+    for i in range(MESSAGES_KEPT + 40):
+        h.sitl.firmware._say(f"note {i}")
+    h.tick(2)
+    st = h.sitl.firmware.status
+    assert len(st.messages) == MESSAGES_KEPT and st.messages_total >= MESSAGES_KEPT + 40
+    texts = [t.text for t in h.of_type("STATUSTEXT") if t.text.startswith("note ")]
+    assert texts == [f"note {i}" for i in range(40, MESSAGES_KEPT + 40)]
+    h.sitl.firmware._say("note after")
+    h.tick(1)
+    assert h.of_type("STATUSTEXT")[-1].text == "note after"
