@@ -263,8 +263,13 @@ def main(args) -> int:
         from .telemetry import parse_target
         parse_target(args.rerun)          # a bad --rerun fails before anything starts
     gains = load(Path(args.gains), FlowGains) if args.gains else None
-    summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
-                  lockstep=args.lockstep, rerun=args.rerun, gains=gains)
+    load(scenario / "mission.toml", MissionParams)    # named errors before anything starts
+    try:
+        summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
+                      lockstep=args.lockstep, rerun=args.rerun, gains=gains)
+    except RuntimeError as exc:                       # the emulator would not start
+        print(f"groundstation sitl: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k not in ("mission_log", "flow_rows", "truth")}))
     else:
