@@ -74,7 +74,6 @@ class FlightLoop:
         self._mode_sent_s = -math.inf
         self._disarm_sent_s = -math.inf
         self._streams_sent_s = -math.inf
-        self._spool_from: float | None = None
         self.odo_h0 = math.nan
         self._t_frame: float | None = None   # capture time (vehicle) of the frame in hand
         self.telemetry = None       # e.g. groundstation.telemetry.RerunTelemetry
@@ -126,7 +125,7 @@ class FlightLoop:
                     c.disarm(force=True, wait=False)
                     self._disarm_sent_s = now
             elif cmd.kind == "spool_down":
-                self._spool_down(now)
+                self._spool_down(now, cmd.value)
             elif cmd.kind == "throttle":
                 self.throttle_us = int(cmd.value)
             elif cmd.kind == "flow":
@@ -190,14 +189,13 @@ class FlightLoop:
             return math.nan
         return sonar.current_distance / 100.0
 
-    def _spool_down(self, now: float) -> None:
-        """On the deck: level, heading held, thrust ``settle_thrust`` of the
-        weight for ``settle_s``, then ramped down to ``spool_down_thrust``."""
+    def _spool_down(self, now: float, confirmed_s: float | None) -> None:
+        """On the deck: level, heading held; thrust ``settle_thrust`` of the
+        weight until the mission confirms the contact, then ramped over
+        ``spool_down_s`` to ``spool_down_thrust``."""
         p = self.params
-        if self._spool_from is None:
-            self._spool_from = now
         weight = self.vehicle.mass_kg * 9.81 / self.vehicle.max_collective_thrust_n
-        a = min(1.0, max(0.0, (now - self._spool_from - p.settle_s) / p.spool_down_s))
+        a = 0.0 if confirmed_s is None else min(1.0, max(0.0, (now - confirmed_s) / p.spool_down_s))
         frac = p.settle_thrust + a * (p.spool_down_thrust - p.settle_thrust)
         self.client.send_attitude_setpoint(from_euler(0.0, 0.0, self.yaw_hold), frac * weight)
 
@@ -236,8 +234,6 @@ class FlightLoop:
         for cmd in cmds:
             self._execute(cmd, now)
         self._keep_up(now)
-        if self.state.phase != ms.Phase.TOUCHDOWN:
-            self._spool_from = None
         on_flow = self.state.phase in FLOW_PHASES and self.law is not None
         if not on_flow and self.state.phase not in (ms.Phase.HOLD,):
             self.law = None

@@ -14,13 +14,17 @@
   the operator says land); mission "hover" stays here until told.
 * LAND: GUIDED_NOGPS; the flow landing law (4.30).
 * TOUCHDOWN: the gear is on the deck -- the sonar at touchdown height and
-  the flow's closing speed stopping at once (an impact: a heaving deck
-  hitting the gear) or showing none for ``contact_still_frames`` frames (or
-  the sonar alone for ``contact_readings`` readings in a row: it is noisy):
-  level attitude, thrust ``settle_thrust`` of the weight for ``settle_s``,
-  then ramped to ``spool_down_thrust`` (which keeps the gear on a heaving
-  deck: no bounce); disarm ``touchdown_hold_s`` after contact.  The vehicle
-  disarming itself (its land detector) ends here too.
+  the flow's closing speed stopping at once (an impact: a rising deck
+  hitting the gear; the sonar within ``impact_margin_m``) or showing none for
+  ``contact_still_frames`` frames over two readings (or the sonar alone for
+  ``contact_readings`` readings in a row: it is noisy).  Level attitude;
+  thrust ``settle_thrust`` of the weight (a gentle sink) until the contact
+  is confirmed (the impact itself, or ``confirm_readings`` sonar readings at
+  the deck), then ramped over ``spool_down_s`` to ``spool_down_thrust``
+  (which keeps the gear on a heaving deck: no bounce); disarm
+  ``touchdown_hold_s`` after the confirmation; back to LAND if none comes
+  within ``confirm_timeout_s``.  The vehicle disarming itself (its land
+  detector) ends here too.
 
 Invalid flow while flying on flow: hold level on the sonar (ALT_HOLD with the
 throttle centred), and LAND (the vehicle's own sonar descent) if the flow
@@ -73,12 +77,16 @@ class MissionParams:
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
     touchdown_height_m: float = spec(0.16, gt=0.0, le=1.0, unit="m",
                                      doc="sonar with the gear down (its 6 in minimum reads 0.152)")
-    touchdown_hold_s: float = spec(1.0, gt=0.0, le=10.0, unit="s",
-                                   doc="from contact to disarm (settle, then spool down)")
-    settle_thrust: float = spec(0.96, gt=0.0, le=1.0,
-                                doc="thrust just after contact, as a fraction of the weight: "
-                                    "the sonar cannot tell the last cm, so sink onto it gently")
-    settle_s: float = spec(0.3, ge=0.0, le=10.0, unit="s", doc="how long settle_thrust is held")
+    touchdown_hold_s: float = spec(0.7, gt=0.0, le=10.0, unit="s",
+                                   doc="from confirmed contact to disarm (spooling down)")
+    settle_thrust: float = spec(0.985, gt=0.0, le=1.0,
+                                doc="thrust until the contact is confirmed, as a fraction of "
+                                    "the weight: the sonar cannot tell the last cm, sink gently")
+    confirm_readings: int = spec(4, ge=1, le=100,
+                                 doc="new sonar readings at the deck in a row, after contact, "
+                                     "that confirm it")
+    confirm_timeout_s: float = spec(1.5, gt=0.0, le=10.0, unit="s",
+                                    doc="unconfirmed this long: not a landing, descend again")
     contact_readings: int = spec(8, ge=1, le=100,
                                  doc="consecutive sonar readings at touchdown height = contact")
     contact_still_frames: int = spec(3, ge=1, le=100,
@@ -86,6 +94,8 @@ class MissionParams:
     impact_drop_1_s: float = spec(0.3, gt=0.0, le=10.0, unit="1/s",
                                   doc="w_z falling this much in one frame at the deck: impact "
                                       "(in the air the law moves it by < 0.1 a frame)")
+    impact_margin_m: float = spec(0.03, ge=0.0, le=0.5, unit="m",
+                                  doc="an impact counts with the sonar this far above touchdown height")
     still_flow_1_s: float = spec(0.04, gt=0.0, le=1.0, unit="1/s",
                                  doc="|w_z| below this: riding the deck (the law holds w* = 0.1)")
     touchdown_release_m: float = spec(0.08, gt=0.0, le=1.0, unit="m",
@@ -93,7 +103,8 @@ class MissionParams:
     spool_down_thrust: float = spec(0.3, ge=0.0, lt=1.0,
                                     doc="thrust after settling, as a fraction of the weight "
                                         "(keeps the gear on a heaving deck)")
-    spool_down_s: float = spec(0.3, gt=0.0, le=10.0, unit="s", doc="ramp from settle to spool")
+    spool_down_s: float = spec(0.3, gt=0.0, le=10.0, unit="s",
+                               doc="ramp from settle to spool once the contact is confirmed")
     arm_retry_s: float = spec(1.0, gt=0.0, le=10.0, unit="s")
 
 
@@ -129,6 +140,7 @@ class MissionState:
     contact_readings: int = 0          # consecutive sonar readings at touchdown height
     still_frames: int = 0              # consecutive frames there with no closing speed
     impact: bool = False               # this frame's w_z dropped at once, at the deck
+    confirmed_s: float | None = None   # TOUCHDOWN: when the contact was confirmed
     last_w_z: float | None = None
     sonar_t_s: float | None = None     # vehicle time of the last sonar reading counted
     resume: Phase | None = None        # where HOLD goes back to when flow returns
@@ -152,7 +164,9 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
                         contact_readings=state.contact_readings + 1 if low else 0)
     valid = obs.flow_valid and obs.w_z is not None
     still = low and valid and abs(obs.w_z) < p.still_flow_1_s
-    impact = (low and valid and state.last_w_z is not None
+    # An impact needs the deck within reach, with the sonar's inch of noise.
+    near = obs.sonar_m <= p.touchdown_height_m + p.impact_margin_m
+    impact = (near and valid and state.last_w_z is not None
               and state.last_w_z - obs.w_z > p.impact_drop_1_s)
     return replace(state, still_frames=state.still_frames + 1 if still else 0,
                    impact=impact, last_w_z=obs.w_z if valid else state.last_w_z)
@@ -165,7 +179,7 @@ def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:
     (~1 in rms noise) needs a longer run of readings to be believed."""
     if state.impact:
         return f"contact: sonar {obs.sonar_m:.2f} m, closing speed stopped at once (impact)"
-    if state.still_frames >= p.contact_still_frames:
+    if state.still_frames >= p.contact_still_frames and state.contact_readings >= 2:
         return f"contact: sonar {obs.sonar_m:.2f} m, flow still x{state.still_frames}"
     if state.contact_readings >= p.contact_readings:
         return f"contact: sonar {obs.sonar_m:.2f} m x{state.contact_readings}"
@@ -221,8 +235,12 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
             state = _count_contact(state, obs, p)
             why = _contact(state, obs, p)
             if why:
+                # An impact is its own proof; otherwise the sonar must go on
+                # reading the deck while the vehicle sinks (fresh readings).
+                confirmed = t if state.impact else None
                 return (_go(state, Phase.TOUCHDOWN, t, why, touchdown_since_s=t,
-                            invalid_since_s=None), [Command("spool_down")])
+                            confirmed_s=confirmed, invalid_since_s=None, contact_readings=0),
+                        [Command("spool_down", confirmed)])
         if not obs.flow_valid:
             since = state.invalid_since_s if state.invalid_since_s is not None else t
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
@@ -253,18 +271,25 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         if not obs.armed:
             return _go(state, Phase.DONE, t, "landed and disarmed"), cmds
     elif ph == Phase.TOUCHDOWN:
-        # Thrust spooled down, pressing the gear onto the (moving) deck, until
-        # the sonar has read the deck for touchdown_hold_s: then disarm.  A
-        # reading well above it means it was not a landing: descend again.
+        # Sink gently (settle_thrust) until the contact is confirmed -- by the
+        # impact that started it, or by the sonar staying at the deck --, then
+        # spool down, pressing the gear onto the (moving) deck, and disarm.
+        # A reading well above the deck, or no confirmation in time, means it
+        # was not a landing: descend again.
         if not obs.armed:
             return _go(state, Phase.DONE, t, "disarmed"), cmds
         if state.touchdown_since_s is None:        # the vehicle disarmed itself
             return state, [Command("disarm")]
-        if obs.sonar_m > p.touchdown_height_m + p.touchdown_release_m:
+        state = _count_contact(state, obs, p)
+        if obs.sonar_m > p.touchdown_height_m + p.touchdown_release_m or (
+                state.confirmed_s is None and t - state.touchdown_since_s > p.confirm_timeout_s):
             return (_go(state, Phase.LAND, t, f"no contact: sonar {obs.sonar_m:.2f} m",
-                        touchdown_since_s=None, contact_readings=0, still_frames=0),
-                    [Command("flow", "land")])
-        if t - state.touchdown_since_s >= p.touchdown_hold_s:
+                        touchdown_since_s=None, confirmed_s=None, contact_readings=0,
+                        still_frames=0), [Command("flow", "land")])
+        if state.confirmed_s is None and state.contact_readings >= p.confirm_readings:
+            state = replace(state, confirmed_s=t, log=state.log + (
+                f"{t:7.2f} TOUCHDOWN: confirmed, sonar x{state.contact_readings}",))
+        if state.confirmed_s is not None and t - state.confirmed_s >= p.touchdown_hold_s:
             return state, [Command("disarm")]
-        return state, [Command("spool_down")]
+        return state, [Command("spool_down", state.confirmed_s)]
     return state, cmds

@@ -32,25 +32,28 @@ def test_nominal_land_mission():
                        w_z=0.01),
            Observation(12.08, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.05, flow_valid=True,
                        w_z=0.0),                                          # 3rd still frame
-           Observation(12.7, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.7),   # settling
-           Observation(13.1, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=13.1),   # 1.02 s on
-           Observation(13.2, **GOOD, armed=False, sonar_m=0.15)]
+           Observation(12.15, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.15),  # sinking
+           Observation(12.2, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.2),
+           Observation(12.25, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.25),
+           Observation(12.3, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=12.3),   # 4th: confirmed
+           Observation(13.05, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=13.05),  # spooled down
+           Observation(13.1, **GOOD, armed=False, sonar_m=0.15)]
     state, out = run(seq)
     phases = [ph for ph, _ in out]
     assert phases == [Phase.CONNECT, Phase.WAIT_TELEMETRY, Phase.ARM, Phase.ARM, Phase.TAKEOFF,
                       Phase.TAKEOFF, Phase.CLIMB, Phase.CLIMB, Phase.HOVER, Phase.LAND,
-                      Phase.LAND, Phase.LAND, Phase.LAND, Phase.TOUCHDOWN,
-                      Phase.TOUCHDOWN, Phase.TOUCHDOWN, Phase.DONE]
+                      Phase.LAND, Phase.LAND, Phase.LAND, Phase.TOUCHDOWN] + \
+        [Phase.TOUCHDOWN] * 5 + [Phase.DONE]
     assert ("arm", None) in out[3][1]
     assert ("throttle", P.takeoff_throttle_us) in out[5][1]          # ALT_HOLD climb stick
     assert ("mode", "GUIDED_NOGPS") in out[6][1] and ("flow", "climb") in out[6][1]
     assert out[7][1] == []
     assert out[8][1] == [("flow", "hover")]
     assert ("flow", "land") in out[9][1]
-    assert state.contact_readings == 2        # 12.0 and 12.05: one reading seen twice counts once
-    assert out[13][1] == [("spool_down", None)]                      # contact: press down
-    assert out[14][1] == [("spool_down", None)]
-    assert ("disarm", None) in out[15][1]                             # 1 s after contact
+    assert out[13][1] == [("spool_down", None)]     # contact, unconfirmed: sink gently
+    assert [c for _, c in out[14:17]] == [[("spool_down", None)]] * 3   # 3 new readings
+    assert out[17][1] == [("spool_down", 12.3)]     # the fourth confirms: spool down from here
+    assert ("disarm", None) in out[18][1]           # 0.7 s after confirmation
 
 
 def test_a_rising_deck_hitting_the_gear_is_contact_at_once():
@@ -59,13 +62,29 @@ def test_a_rising_deck_hitting_the_gear_is_contact_at_once():
     state = MissionState(phase=Phase.LAND, last_w_z=0.62)
     hit, cmds = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.0,
                                         flow_valid=True, w_z=0.07), P)
-    assert hit.phase == Phase.TOUCHDOWN and [c.kind for c in cmds] == ["spool_down"]
+    assert hit.phase == Phase.TOUCHDOWN and [(c.kind, c.value) for c in cmds] == [("spool_down", 1.0)]
+    noisy, _ = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.18, sonar_t_s=1.0,
+                                       flow_valid=True, w_z=0.07), P)
+    assert noisy.phase == Phase.TOUCHDOWN                 # the sonar read an inch high
     high, _ = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.5, sonar_t_s=1.0,
                                       flow_valid=True, w_z=0.07), P)
     assert high.phase == Phase.LAND
     slow, _ = step(MissionState(phase=Phase.LAND, last_w_z=0.2), Observation(
         1.0, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.0, flow_valid=True, w_z=0.12), P)
     assert slow.phase == Phase.LAND
+
+
+def test_still_flow_over_one_low_sonar_reading_is_not_contact():
+    """Tracking a falling deck 3 cm above it looks still; one noisy low reading
+    seen over three frames must not pass for the deck."""
+    state = MissionState(phase=Phase.LAND)
+    for k in range(4):
+        state, _ = step(state, Observation(1.0 + 0.04 * k, **GOOD, armed=True, sonar_m=0.15,
+                                           sonar_t_s=1.0, flow_valid=True, w_z=0.0), P)
+    assert state.phase == Phase.LAND and state.still_frames == 4
+    state, _ = step(state, Observation(1.2, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.05,
+                                       flow_valid=True, w_z=0.0), P)
+    assert state.phase == Phase.TOUCHDOWN                 # a second reading agrees
 
 
 def test_touchdown_that_was_not_one_goes_back_to_landing():
@@ -128,3 +147,12 @@ def test_waits_for_healthy_telemetry():
     unsynced, _ = step(s, Observation(1.0, connected=True, synced=False, attitude_age_s=0.01,
                                       sonar_age_s=0.05), P)
     assert unsynced.phase == Phase.WAIT_TELEMETRY
+
+
+def test_an_unconfirmed_contact_times_out_back_to_landing():
+    touch = MissionState(phase=Phase.TOUCHDOWN, touchdown_since_s=0.0, since_s=0.0)
+    still, cmds = step(touch, Observation(1.0, **GOOD, armed=True, sonar_m=0.18, sonar_t_s=1.0), P)
+    assert still.phase == Phase.TOUCHDOWN and cmds[0].value is None      # sinking, unconfirmed
+    late, cmds = step(still, Observation(P.confirm_timeout_s + 0.1, **GOOD, armed=True,
+                                         sonar_m=0.18, sonar_t_s=1.6), P)
+    assert late.phase == Phase.LAND and [(c.kind, c.value) for c in cmds] == [("flow", "land")]
