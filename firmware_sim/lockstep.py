@@ -32,7 +32,8 @@ import numpy as np
 from .links.lockstep import LinkTimeout, LockstepRadio, LockstepVideo
 from .latency import LatencyLog
 from .links.radio import RadioParams
-from .process import BENCH_TRANSMITTER, TruthPublisher, load_camera, make_sitl, open_uart
+from .process import (BENCH_TRANSMITTER, TruthPublisher, load_camera, make_hand, make_sitl,
+                      open_uart)
 
 
 def _read_exact(uart, n: int, timeout_s: float) -> bytes:
@@ -69,10 +70,7 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
     print(f"link-stable: {radio.ground_port}", flush=True)
     print(f"video: 127.0.0.1:{video.port}", flush=True)
     print("lockstep: waiting for the ground station on the video port", flush=True)
-    hand = None
-    if getattr(args, "tumble", False):
-        from .tumble import HandTumble
-        hand = HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
+    hand = make_hand(args, world)
     frames = 0
     latency = LatencyLog(endpoint)
     try:

@@ -226,6 +226,15 @@ def make_sitl(args, vehicle, fw_params, world, sensors, realtime: bool) -> tuple
     return sitl, endpoint
 
 
+def make_hand(args, world):
+    """``--tumble``: the scripted hand that turns the disarmed vehicle, or None."""
+    if not getattr(args, "tumble", False):
+        return None
+    from .tumble import HandTumble
+    print(f"tumble: from {args.tumble_start:g} s", flush=True)
+    return HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
+
+
 def load_camera(args):
     """The camera calibration and the scene from the config folder."""
     from flightmath.camera import CameraParams
@@ -268,11 +277,7 @@ def serve(args, vehicle, fw_params, world, sensors) -> int:
         video = VideoFeed(sitl, camera_params, scene, args.video, args.video_latency_ms / 1000.0,
                           args.seed)
         print(f"video: 127.0.0.1:{video.server.port}", flush=True)
-    hand = None
-    if getattr(args, "tumble", False):
-        from .tumble import HandTumble
-        hand = HandTumble(world.mag_field_ned_gauss, start_s=args.tumble_start)
-        print(f"tumble: from {args.tumble_start:g} s", flush=True)
+    hand = make_hand(args, world)
     opts = ProcessOptions(duration_s=args.duration)
     from .latency import LatencyLog
     latency = LatencyLog(endpoint) if video is not None else None

@@ -138,7 +138,7 @@ class FlightLoop:
         except TimeoutError:
             pass   # the mission retries where it matters (arming); others show in the log
 
-    def _keep_up(self, now: float) -> None:
+    def _keep_up(self, now: float, obs: ms.Observation) -> None:
         """Repeat what the vehicle has not done yet: the telemetry streams
         until attitude and sonar flow (e.g. after a vehicle reboot), and the
         mode until its heartbeat shows it; in lockstep, heartbeat and TIMESYNC."""
@@ -148,9 +148,8 @@ class FlightLoop:
         st = c.vehicle_state
         if st is None:
             return
-        att, sonar = c.latest_with_time("ATTITUDE_QUATERNION"), c.latest_with_time("DISTANCE_SENSOR")
-        stale = (att is None or sonar is None or now - att[0] > self.params.telemetry_timeout_s
-                 or now - sonar[0] > self.params.telemetry_timeout_s)
+        timeout = self.params.telemetry_timeout_s
+        stale = obs.attitude_age_s > timeout or obs.sonar_age_s > timeout
         if stale and now - self._streams_sent_s >= 2.0:
             c.request_streams(wait=False)
             self._streams_sent_s = now
@@ -229,11 +228,12 @@ class FlightLoop:
                 att = c.attitude_at_vehicle_s(t_frame + lag)
             if att is not None:
                 est = self.pipeline.process(frame.image, t_frame, self._flow_attitude(t_frame, att[0]))
-        flow_valid = bool(est is not None and est.valid)
-        self.state, cmds = ms.step(self.state, self._observe(now, est), self.params)
+        obs = self._observe(now, est)
+        flow_valid = obs.flow_valid
+        self.state, cmds = ms.step(self.state, obs, self.params)
         for cmd in cmds:
             self._execute(cmd, now)
-        self._keep_up(now)
+        self._keep_up(now, obs)
         on_flow = self.state.phase in FLOW_PHASES and self.law is not None
         if not on_flow and self.state.phase not in (ms.Phase.HOLD,):
             self.law = None

@@ -50,6 +50,7 @@ class TruthRecorder:
         self._codec = make_codec(255, 199)
         self.rows: dict[int, dict] = {}
         self._att = None
+        self._latest: int | None = None     # time_usec of the newest complete row
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -69,14 +70,16 @@ class TruthRecorder:
                     row[m.name] = (m.x, m.y, m.z)
                     if "ATT" not in row and self._att is not None:
                         row["ATT"] = self._att
+                    if len(row) >= 5:
+                        self._latest = m.time_usec
 
     def latest(self) -> dict | None:
         """The newest complete truth row (for live telemetry), or None."""
-        rows = [k for k, v in list(self.rows.items())[-8:] if len(v) >= 5]
-        return dict(self.rows[max(rows)], t=max(rows) * 1e-6) if rows else None
+        key = self._latest
+        return None if key is None else dict(self.rows[key], t=key * 1e-6)
 
     def table(self) -> dict[str, np.ndarray]:
-        keys = sorted(k for k, v in self.rows.items() if len(v) >= 5)
+        keys = sorted(k for k, v in self.rows.items() if len(v) >= 5)   # complete rows
         t = np.array(keys) * 1e-6
         get = lambda name: np.array([self.rows[k][name] for k in keys])  # noqa: E731
         out = {"t": t, "pos": get("TRUTH_POS"), "vel": get("TRUTH_VEL"), "deck": get("TRUTH_DECK"),
@@ -186,8 +189,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     try:
         if lockstep:
             clock = SteppedClock()
-            client = VehicleClient(f"{ports['link-stable']},57600", clock=clock,
-                                   heartbeat_hz=0, timesync_hz=0)
+            client = VehicleClient(f"{ports['link-stable']},57600", clock=clock, ticker=False)
         else:
             client = VehicleClient(f"{ports['link-stable']},57600")
         with client:

@@ -20,46 +20,28 @@ from __future__ import annotations
 import errno
 import os
 import select
-import shutil
 import socket
-import tempfile
 import time
-import weakref
 
 import numpy as np
 
 from flightmath.video_wire import ACK, LOCKSTEP, pack_header, unpack_ack
 
-from .radio import DIRECTIONS, SIDES, RadioParams, _Direction, _Pty
+from .radio import DIRECTIONS, SIDES, PtyPair, RadioParams
 
 
 class LinkTimeout(RuntimeError):
     """The other process did not do its part within the wall-clock limit."""
 
 
-class LockstepRadio:
+class LockstepRadio(PtyPair):
     """The emulated XBee pair on the simulation clock (module docstring)."""
 
     def __init__(self, params: RadioParams | None = None, seed: int = 0,
                  timeout_s: float = 10.0):
-        self.params = params or RadioParams()
+        super().__init__(params, seed, 0.0)
         self.timeout_s = timeout_s
-        self._dir = tempfile.mkdtemp(prefix="radio-")
-        self._cleanup = weakref.finalize(self, shutil.rmtree, self._dir, True)
-        self._paths = {s: os.path.join(self._dir, s) for s in SIDES}
-        self._ptys = {s: _Pty(self._paths[s]) for s in SIDES}
-        # Same seeding as the real-time bridge: byte i of a direction has the same fate.
-        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
-        self._dirs = {d: _Direction(self.params, r, 0.0) for d, r in zip(DIRECTIONS, rngs)}
         self.taken = dict.fromkeys(SIDES, 0)        # bytes read from each side's master
-
-    @property
-    def vehicle_port(self) -> str:
-        return self._paths["vehicle"]
-
-    @property
-    def ground_port(self) -> str:
-        return self._paths["ground"]
 
     def attach(self) -> dict[str, bool]:
         """Note which sides have their port open (call once both processes are up)."""
@@ -130,7 +112,6 @@ class LockstepVideo:
         self._listener = socket.create_server((host, port))
         self.port = self._listener.getsockname()[1]
         self._client: socket.socket | None = None
-        self.sent = 0
 
     def wait_client(self, timeout_s: float) -> None:
         """Block until the ground station connects (the simulation starts then)."""
@@ -168,7 +149,6 @@ class LockstepVideo:
         seq, n = unpack_ack(buf, "lockstep video ack")
         if seq != frame.seq & 0xFFFFFFFF:
             raise ValueError(f"lockstep video ack: for frame {seq}, expected {frame.seq}")
-        self.sent += 1
         return n
 
     def close(self) -> None:

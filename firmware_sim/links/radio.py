@@ -210,19 +210,37 @@ class _Direction:
         return sum(len(c[1]) - c[2] for c in self.queue)
 
 
-class RadioLink:
-    """Two ptys bridged like a pair of XBee radios; see the module docstring."""
+class PtyPair:
+    """The two emulated USB ports with the radio model between them, whatever
+    moves the bytes: :class:`RadioLink` (a thread, wall clock) or
+    ``firmware_sim.links.lockstep.LockstepRadio`` (the simulation loop)."""
 
-    def __init__(self, params: RadioParams | None = None, seed: int = 0):
+    def __init__(self, params: RadioParams | None, seed: int, t0: float):
         self.params = params or RadioParams()
         self._dir = tempfile.mkdtemp(prefix="radio-")
         # removes the symlinks at interpreter exit even if close() was never called
         self._cleanup = weakref.finalize(self, shutil.rmtree, self._dir, True)
         self._paths = {s: os.path.join(self._dir, s) for s in SIDES}
         self._ptys: dict[str, _Pty | None] = {s: _Pty(self._paths[s]) for s in SIDES}
-        self.t0 = time.monotonic()
+        self.t0 = t0
+        # byte i of a direction always gets the same fate, however the bytes are moved
         rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
-        self._dirs = {d: _Direction(self.params, r, self.t0) for d, r in zip(DIRECTIONS, rngs)}
+        self._dirs = {d: _Direction(self.params, r, t0) for d, r in zip(DIRECTIONS, rngs)}
+
+    @property
+    def vehicle_port(self) -> str:
+        return self._paths["vehicle"]
+
+    @property
+    def ground_port(self) -> str:
+        return self._paths["ground"]
+
+
+class RadioLink(PtyPair):
+    """Two ptys bridged like a pair of XBee radios; see the module docstring."""
+
+    def __init__(self, params: RadioParams | None = None, seed: int = 0):
+        super().__init__(params, seed, time.monotonic())
         self._lock = threading.Lock()
         self._commands: list = []
         self._stop = False
@@ -235,14 +253,6 @@ class RadioLink:
         self._thread.start()
 
     # -- public API -------------------------------------------------------------------
-    @property
-    def vehicle_port(self) -> str:
-        return self._paths["vehicle"]
-
-    @property
-    def ground_port(self) -> str:
-        return self._paths["ground"]
-
     def elapsed(self) -> float:
         """Seconds since bridge start (the clock dropout windows use)."""
         return time.monotonic() - self.t0

@@ -920,18 +920,14 @@ class Camera:
         return (to_matrix(np.asarray(q_body_to_ned, dtype=float)) @ self._r_bc).T
 
     def _texel_map(self, r_cn, p, z0, n0, e0, s_n, s_e, scale):
-        """Canvas pixel -> level texel (c, r, 1), the inverse of :meth:`_homography`:
-        ``B^-1 R_cn^T K'^-1`` (``B`` inverted by hand)."""
+        """Canvas pixel -> level texel (c, r, 1) for the plane z = z0: the inverse of the
+        texel -> canvas homography ``K' R_cn B``, ``B = [[0, -s_n, n0 - p_n], [s_e, 0,
+        e0 - p_e], [0, 0, z0 - p_d]]`` (s scaled to the level), i.e. ``B^-1 R_cn^T K'^-1``
+        with ``B`` inverted by hand."""
         sn, se, z = s_n * scale, s_e * scale, z0 - p[2]
         b_inv = np.array([[0.0, 1.0 / se, -(e0 - p[1]) / (se * z)],
                           [-1.0 / sn, 0.0, (n0 - p[0]) / (sn * z)], [0.0, 0.0, 1.0 / z]])
         return b_inv @ (r_cn.T @ self._k_canvas_inv)
-
-    def _homography(self, r_cn, p, z0, n0, e0, s_n, s_e, scale):
-        """Level texel (c, r) -> canvas pixel, for the plane z = z0 (module docstring)."""
-        b = np.array([[0.0, -s_n * scale, n0 - p[0]], [s_e * scale, 0.0, e0 - p[1]],
-                      [0.0, 0.0, z0 - p[2]]])
-        return self.k_canvas @ r_cn @ b
 
     def _floor_level(self, r_cn, p):
         """The floor's mip level k, its canvas -> level-k texel map, and the NED (n, e) of the

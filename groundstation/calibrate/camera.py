@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import re
 import sys
 import tomllib
@@ -38,6 +37,7 @@ import numpy as np
 from .chessboard import (MAX_EDGE_WIDTH_PX, MIN_SHIFT_PX, Calibration, CalibrationError, Pattern,
                          ViewSelector, calibrate, distorted_radius, parse_pattern,
                          radial_fold_radius)
+from .toml_out import atomic_write_files
 
 __all__ = ["add_arguments", "main", "CalibrationError"]
 
@@ -265,33 +265,21 @@ def side_by_side(grey: np.ndarray, result: Calibration, pattern: Pattern) -> np.
 
 
 def _write_outputs(toml_path: Path, text: str, picture_path: Path, picture: np.ndarray) -> None:
-    """Write both files to temporary names beside their targets, then rename them into
-    place: a crash or a failed encode leaves no half-written file and no partial pair."""
+    """Encode the picture, then write both files atomically as a pair
+    (:func:`toml_out.atomic_write_files`): a failed encode writes nothing."""
     import cv2
-    tmp_toml = toml_path.with_name(f".{toml_path.name}.{os.getpid()}.tmp")
-    tmp_pic = picture_path.with_name(f".{picture_path.stem}.{os.getpid()}.tmp{picture_path.suffix}")
+    for folder in {toml_path.parent, picture_path.parent}:
+        if not folder.is_dir():
+            raise CalibrationError(f"output folder {folder} does not exist")
     try:
-        for folder in {toml_path.parent, picture_path.parent}:
-            if not folder.is_dir():
-                raise CalibrationError(f"output folder {folder} does not exist")
-        try:
-            ok = cv2.imwrite(str(tmp_pic), picture)
-        except cv2.error as exc:
-            raise CalibrationError(f"cannot write the picture {picture_path}: {exc}") from None
-        if not ok:
-            raise CalibrationError(f"cannot write the picture {picture_path} (is "
-                                   f"{picture_path.suffix or 'no suffix'} an image format "
-                                   f"OpenCV writes?)")
-        with open(tmp_toml, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_pic, picture_path)
-        os.replace(tmp_toml, toml_path)
-    finally:
-        for tmp in (tmp_pic, tmp_toml):
-            if tmp.exists():
-                tmp.unlink()
+        ok, encoded = cv2.imencode(picture_path.suffix, picture)
+    except cv2.error as exc:
+        raise CalibrationError(f"cannot write the picture {picture_path}: {exc}") from None
+    if not ok:
+        raise CalibrationError(f"cannot write the picture {picture_path} (is "
+                               f"{picture_path.suffix or 'no suffix'} an image format "
+                               f"OpenCV writes?)")
+    atomic_write_files([(picture_path, encoded.tobytes()), (toml_path, text.encode("utf-8"))])
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,6 +16,7 @@ nothing at all (the caller only gets here with a good result).
 """
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -30,21 +31,34 @@ class ConfigWriteError(ValueError):
     """The base config cannot be read or the new table would not round-trip."""
 
 
-def atomic_write_text(path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent or Path("."), prefix=f".{path.name}.", suffix=".tmp")
+def atomic_write_files(items) -> None:
+    """Write each ``(path, bytes)`` to a temporary file beside its target,
+    flushed to disk, and only when all are written rename them into place:
+    a crash, a full disk or a failed write leaves no half-written file (and,
+    short of a failing rename, no partial set)."""
+    temps = []
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+        for path, data in items:
+            path = Path(path)
+            fd, tmp = tempfile.mkstemp(dir=path.parent or Path("."), prefix=f".{path.name}.",
+                                       suffix=".tmp")
+            temps.append((tmp, path))
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        for tmp, path in temps:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in temps:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+
+
+def atomic_write_text(path, text: str) -> None:
+    atomic_write_files([(path, text.encode("utf-8"))])
 
 
 def format_value(v) -> str:
@@ -154,18 +168,7 @@ def read_table(path, table: str) -> dict:
 
 def atomic_write_bytes_via(path, writer) -> Path:
     """Atomically write a binary file whose bytes ``writer(file)`` produces (a figure)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent or Path("."), prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            writer(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    buf = io.BytesIO()
+    writer(buf)
+    atomic_write_files([(path, buf.getvalue())])
+    return Path(path)

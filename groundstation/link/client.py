@@ -108,7 +108,7 @@ class VehicleClient:
                  component_id: int = 190, target_system: int = 1, target_component: int = 1,
                  key: bytes | None = None, tlog_path=None, clock=time.monotonic,
                  wall_time=time.time, transport=None, baud: int | None = None,
-                 heartbeat_hz: float = 1.0, timesync_hz: float = 2.0,
+                 heartbeat_hz: float = 1.0, timesync_hz: float = 2.0, ticker: bool = True,
                  telemetry_capacity: int = 256):
         if transport is None:
             if connection_string is None:
@@ -163,19 +163,21 @@ class VehicleClient:
         }
         self._heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._timesync_period = 1.0 / timesync_hz if timesync_hz > 0 else None
-        self._next_service = [-math.inf, -math.inf]
+        self._next_hb = self._next_ts = -math.inf        # due at once
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read_loop, name="mavlink-reader", daemon=True)
-        self._ticker = threading.Thread(target=self._tick_loop, name="mavlink-ticker", daemon=True)
+        self._ticker = (threading.Thread(target=self._tick_loop, name="mavlink-ticker", daemon=True)
+                        if ticker else None)
         self._reader.start()
-        self._ticker.start()
+        if self._ticker is not None:
+            self._ticker.start()
 
     # -- lifecycle ------------------------------------------------------------------
     def close(self) -> None:
         """Stop both threads, then close the transport and the tlog. Idempotent."""
         self._stop.set()
         for t in (self._reader, self._ticker):
-            if t.is_alive() and t is not threading.current_thread():
+            if t is not None and t.is_alive() and t is not threading.current_thread():
                 t.join(timeout=2.0)
         self._transport.close()
         if self._tlog is not None:
@@ -229,17 +231,21 @@ class VehicleClient:
                                        f"vehicle side delivered never arrived")
                 self._cond.wait(remaining)
 
-    def service(self) -> None:
-        """Send the heartbeat and TIMESYNC requests that are due on the client's
-        clock: what the ticker thread does, for a client built without it
-        (``heartbeat_hz = timesync_hz = 0``) whose clock only moves in steps."""
+    def service(self) -> float | None:
+        """Send the heartbeat and TIMESYNC request if due on the client's clock;
+        returns when the next one is due (None: both off).  The ticker thread
+        calls it; a client built with ``ticker=False`` (lockstep, whose clock
+        only moves in steps) has its loop call it instead."""
         now = self._clock()
-        if now >= self._next_service[0]:
+        if self._heartbeat_period is not None and now >= self._next_hb:
             self.send_heartbeat()
-            self._next_service[0] = _next_deadline(self._next_service[0], 1.0, now)
-        if now >= self._next_service[1]:
+            self._next_hb = _next_deadline(self._next_hb, self._heartbeat_period, now)
+        if self._timesync_period is not None and now >= self._next_ts:
             self.send_timesync_request()
-            self._next_service[1] = _next_deadline(self._next_service[1], 0.5, now)
+            self._next_ts = _next_deadline(self._next_ts, self._timesync_period, now)
+        due = [t for t, p in ((self._next_hb, self._heartbeat_period),
+                              (self._next_ts, self._timesync_period)) if p is not None]
+        return min(due) if due else None
 
     def send_heartbeat(self) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(
@@ -641,23 +647,14 @@ class VehicleClient:
 
     # -- ticker thread --------------------------------------------------------------
     def _tick_loop(self) -> None:
-        now = self._clock()
-        next_hb = next_ts = now
         while not self._stop.is_set():
-            now = self._clock()
+            due = None
             try:
-                if self._heartbeat_period is not None and now >= next_hb:
-                    self.send_heartbeat()
-                    next_hb = _next_deadline(next_hb, self._heartbeat_period, now)
-                if self._timesync_period is not None and now >= next_ts:
-                    self.send_timesync_request()
-                    next_ts = _next_deadline(next_ts, self._timesync_period, now)
+                due = self.service()
                 if self._tlog is not None:
                     self._tlog.poll()
             except Exception:
                 self.errors += 1
                 log.exception("periodic send failed")
-            due = [t for t, p in ((next_hb, self._heartbeat_period),
-                                  (next_ts, self._timesync_period)) if p is not None]
-            wait = min(due) - self._clock() if due else 0.2
+            wait = due - self._clock() if due is not None else 0.2
             self._stop.wait(min(0.2, max(0.0, wait)))     # 0.2 s: the tlog flush tick
