@@ -2,7 +2,7 @@
 
     groundstation calibrate camera --video SRC [--pattern 9x6] [--square 0.025]
                                    [--out camera.toml] [--picture FILE.png] [--base FILE.toml]
-                                   [--max-views 40] [--min-views 10] ...
+                                   [--max-views 40] [--min-views 6] ...
 
 Thesis 3.2.3: show the camera a printed chessboard from many poses; OpenCV
 finds the corners and fits the camera matrix (3.8) and the distortion
@@ -11,9 +11,24 @@ Here the frames come from any ground-station video source
 (``groundstation.video.open_source``: a capture device, a video file, a
 folder of images or the emulator's ``sitl:`` stream).  Each frame is kept only
 if the whole board is found, it is sharp and it is not a near-duplicate of a
-kept view (``chessboard.ViewSelector``); reading stops at ``--max-views``
-kept views, at the end of a file or folder, at ``--max-frames``, when a live
-source sends nothing for ``--timeout`` seconds, or on Ctrl-C.
+kept view (``chessboard.ViewSelector``); every frame's verdict is printed with
+its reason (kept, not found, partial, blurred, near-duplicate).  Reading stops
+at ``--max-views`` kept views, at the end of a file or folder, at
+``--max-frames``, when a live source sends nothing for ``--timeout`` seconds,
+or on Ctrl-C.
+
+Frame size.  A folder or a video file says its own size (the first image, the
+file's frames), and that size is calibrated; ``--width/--height`` then only
+check it.  A capture device or a ``sitl:`` stream is asked for
+``--width/--height`` (default: ``--base``'s size).
+
+Views needed.  ``--min-views`` defaults to 6, which a real session of a dozen
+or so photographs reaches after the sharpness and novelty tests (OpenCV's own
+13-view sample sets keep all 13; a session where plain OpenCV found 7 of 25 is
+enough too).  Fewer than that is an error that says how many were found, what
+happened to the others and what to do; fewer than 10 is a warning in the
+output, since the five distortion terms are only as good as the spread of
+views behind them.
 
 Output: the camera TOML (the keys of ``configs/camera.toml``, loadable as
 ``flightmath.camera.CameraParams``; ``frame_rate_hz`` and ``mount_euler_deg``
@@ -41,6 +56,9 @@ from .toml_out import atomic_write_files
 
 __all__ = ["add_arguments", "main", "CalibrationError"]
 
+MIN_VIEWS = 6             # default --min-views: what a real session reaches (module docstring)
+WARN_VIEWS = 10           # fewer kept views than this: a warning with the result
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``groundstation calibrate camera``."""
@@ -60,13 +78,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="camera config whose frame_rate_hz and mount_euler_deg (and frame "
                              "size) are kept (default: the thesis camera (3.9), as in configs/camera.toml)")
     parser.add_argument("--width", type=int, default=None, metavar="PX",
-                        help="frame width the source delivers (default: --base's)")
+                        help="frame width: checked against a folder's or video file's own "
+                             "size; asked of a capture device or sitl: stream (default: --base's)")
     parser.add_argument("--height", type=int, default=None, metavar="PX",
-                        help="frame height the source delivers (default: --base's)")
+                        help="frame height, as --width")
     parser.add_argument("--max-views", type=int, default=40, metavar="N",
                         help="stop reading once this many views are kept (default 40)")
-    parser.add_argument("--min-views", type=int, default=10, metavar="N",
-                        help="fewer usable views than this is an error (default 10)")
+    parser.add_argument("--min-views", type=int, default=MIN_VIEWS, metavar="N",
+                        help=f"fewer usable views than this is an error (default {MIN_VIEWS})")
     parser.add_argument("--step", type=int, default=1, metavar="N",
                         help="test only every Nth frame (default 1: all)")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N",
@@ -89,9 +108,10 @@ def main(args) -> int:
     selector = ViewSelector(pattern, args.max_edge_width, args.min_shift)
     picture_frame = _collect(args, camera, selector)
     if len(selector.views) < args.min_views:
-        raise CalibrationError(f"only {len(selector.views)} usable chessboard views, need at "
-                               f"least {args.min_views} (--min-views); {selector.summary()} "
-                               f"(pattern {pattern.cols}x{pattern.rows} inner corners)")
+        raise CalibrationError(
+            f"only {len(selector.views)} usable chessboard views, need at least "
+            f"{args.min_views} (--min-views); {selector.summary()} (pattern "
+            f"{pattern.cols}x{pattern.rows} inner corners). {_advice(selector, pattern)}")
     size = (camera.width_px, camera.height_px)
     result = calibrate(selector.views, pattern, size, min_views=args.min_views)
     out = Path(args.out)
@@ -115,23 +135,85 @@ def _check_counts(args) -> None:
         raise CalibrationError(f"--step: expected a positive integer, got {args.step}")
 
 
+def _advice(selector: ViewSelector, pattern: Pattern) -> str:
+    """What to do about too few views, from what happened to the frames."""
+    c = selector.counts
+    tips = []
+    if c["no_board"]:
+        tips.append(f"check that --pattern {pattern.cols}x{pattern.rows} counts the board's "
+                    f"inner corners (squares minus one per side) and that the whole board, "
+                    f"with a white margin, is in view and lit evenly")
+    if c["partial"]:
+        tips.append("keep the whole board inside the image (some views cut it off)")
+    if c["blurred"]:
+        tips.append("hold the board (or camera) still and in focus, or use more light")
+    tips.append("take more views at more angles (board tilted 20-45 degrees each way), with the "
+                "board also near the image's corners and edges")
+    if c["duplicate"]:
+        tips.append("move the board between views (some were near-duplicates)")
+    return "To do: " + "; ".join(tips) + f"; or lower --min-views (at least 3)."
+
+
 def _base_camera(args):
-    """The camera the source is opened with: --base (or the thesis camera), resized."""
+    """The camera the source is opened with: --base (or the thesis camera), at the size
+    the source itself says (a folder, a video file), else at --width/--height."""
     from flightmath.camera import CameraParams
     from flightmath.params import load
     camera = load(args.base, CameraParams) if args.base else CameraParams()
-    w = args.width if args.width is not None else camera.width_px
-    h = args.height if args.height is not None else camera.height_px
+    given = (args.width, args.height)
+    if any(v is not None and v < 16 for v in given):
+        raise CalibrationError(f"--width/--height: expected at least 16 px, got "
+                               f"{args.width}x{args.height}")
+    own = source_size(args.video)
+    if own is not None:
+        for name, want, got in (("--width", args.width, own[0]), ("--height", args.height, own[1])):
+            if want is not None and want != got:
+                raise CalibrationError(f"{args.video}: its frames are {own[0]}x{own[1]}, not "
+                                       f"{args.width or own[0]}x{args.height or own[1]} as "
+                                       f"{name} says; leave out --width/--height to calibrate "
+                                       f"at the source's own size")
+        w, h = own
+    else:
+        w = args.width if args.width is not None else camera.width_px
+        h = args.height if args.height is not None else camera.height_px
     if (w, h) != (camera.width_px, camera.height_px):
-        if w < 16 or h < 16:
-            raise CalibrationError(f"--width/--height: expected at least 16 px, got {w}x{h}")
         # Only the size matters for reading; the fit replaces the intrinsics.
         camera = dataclasses.replace(camera, width_px=w, height_px=h,
                                      cx_px=(w - 1) / 2, cy_px=(h - 1) / 2)
     return camera
 
 
-_SIZE_MISMATCH = re.compile(r"is \d+x\d+ but the camera is \d+x\d+")
+def source_size(spec) -> tuple[int, int] | None:
+    """(width, height) a folder's first image or a video file's frames have; None for a
+    live source (a capture device, ``sitl:``), which is asked for a size instead."""
+    import cv2
+    from groundstation.video.sources import FolderSource, IMAGE_SUFFIXES
+    path = Path(str(spec).strip())
+    if path.is_dir():
+        try:
+            files = FolderSource(path, 16, 16, 1.0).files   # its own order and suffixes
+        except (OSError, ValueError) as exc:
+            raise CalibrationError(f"cannot open --video {spec}: {exc}") from None
+        first = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+        if first is None:
+            raise CalibrationError(f"image file {files[0]} could not be decoded (not an image "
+                                   f"OpenCV reads? the folder's images are "
+                                   f"{', '.join(IMAGE_SUFFIXES)})")
+        return int(first.shape[1]), int(first.shape[0])
+    if path.is_file():
+        cap = cv2.VideoCapture(str(path))
+        try:
+            ok, frame = cap.read() if cap.isOpened() else (False, None)
+        finally:
+            cap.release()
+        if not ok or frame is None:
+            raise CalibrationError(f"cannot open --video {spec}: not a video file OpenCV "
+                                   f"reads, or it holds no frame")
+        return int(frame.shape[1]), int(frame.shape[0])
+    return None
+
+
+_SIZE_MISMATCH = re.compile(r"frame (\d+) is \d+x\d+ but the camera is \d+x\d+")
 
 
 def _collect(args, camera, selector: ViewSelector) -> np.ndarray:
@@ -144,23 +226,26 @@ def _collect(args, camera, selector: ViewSelector) -> np.ndarray:
         raise CalibrationError(f"cannot open --video {args.video}: {exc}") from None
     centre = np.array([(camera.width_px - 1) / 2, (camera.height_px - 1) / 2])
     best, best_reach, read = None, -1.0, 0
+    files = getattr(source, "files", None)       # a folder's: name the file in each line
     try:
         while len(selector.views) < args.max_views:
             if args.max_frames is not None and read >= args.max_frames:
                 break
-            frame = _read(source, args.timeout)
+            frame = _read(source, args.timeout, files)
             if frame is None:
                 break
             read += 1
             if (read - 1) % args.step:
                 continue
-            if selector.offer(frame.image, frame.seq) == "kept":
+            verdict = selector.offer(frame.image, frame.seq)
+            name = f" ({files[frame.seq].name})" if files is not None else ""
+            label = f"view {len(selector.views)}" if verdict == "kept" else "rejected"
+            print(f"frame {frame.seq}{name}: {label}: {selector.reason}", flush=True)
+            if verdict == "kept":
                 view = selector.views[-1]
                 reach = float(np.linalg.norm(view.corners - centre, axis=1).max())
                 if reach > best_reach:
                     best, best_reach = frame.image, reach
-                print(f"view {len(selector.views)}: frame {frame.seq}, "
-                      f"edge width {view.edge_width_px:.2f} px", flush=True)
     except KeyboardInterrupt:
         print("stopped reading (Ctrl-C); calibrating with the views kept so far", flush=True)
     finally:
@@ -168,7 +253,7 @@ def _collect(args, camera, selector: ViewSelector) -> np.ndarray:
     return best
 
 
-def _read(source, timeout_s: float):
+def _read(source, timeout_s: float, files=None):
     """The next frame, or None at the end of the source (file end, stream closed, silence)."""
     try:
         return source.read(timeout_s)
@@ -178,8 +263,15 @@ def _read(source, timeout_s: float):
         raise
     except ValueError as exc:
         if _SIZE_MISMATCH.search(str(exc)):
+            seq = int(_SIZE_MISMATCH.search(str(exc))[1])
+            if files is not None and seq < len(files):   # a folder: one image of another size
+                bad = files[seq]
+                raise CalibrationError(
+                    f"{exc}: image file {bad} is not the size of the folder's first image "
+                    f"{files[0].name}; calibrate one camera at one resolution at a time "
+                    f"(move the others out of the folder)") from None
             raise CalibrationError(f"{exc}; give the frame size with --width/--height") from None
-        raise
+        raise CalibrationError(str(exc)) from None      # e.g. an image that cannot be decoded
 
 
 def _notes(args, pattern: Pattern, selector: ViewSelector, result: Calibration) -> list[str]:
@@ -197,6 +289,10 @@ def _notes(args, pattern: Pattern, selector: ViewSelector, result: Calibration) 
              "distortion k1 k2 p1 p2 k3: " + " ".join(f"{x:.5f}" for x in d),
              f"corners cover {100 * coverage(selector, result.image_size):.0f} % of the image "
              f"(16x12 cells)"]
+    if len(result.views_used) < WARN_VIEWS:
+        lines.append(f"WARNING: only {len(result.views_used)} views in the fit; {WARN_VIEWS} or "
+                     f"more, tilted each way and reaching the image corners, pin the distortion "
+                     f"down better")
     fold = radial_fold_radius(d)
     w, h = result.image_size
     corner_r = max(math.hypot(u - result.cx, v - result.cy) / result.fx

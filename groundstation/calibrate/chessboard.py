@@ -9,16 +9,29 @@ identical and often motion-blurred frames, and both kinds hurt the fit (blur
 moves the corners; duplicates weight one pose many times without adding
 information).  So every frame passes three tests, in this order:
 
-1. **board**: ``cv2.findChessboardCorners`` finds every inner corner
-   (then ``cv2.cornerSubPix`` refines them);
+1. **board**: the whole board must be found.  ``cv2.findChessboardCorners`` runs
+   first with ``CALIB_CB_FAST_CHECK`` as a pre-filter; the fast check rejects real
+   photographs that hold a board (uneven light, JPEG, a printed board's sheen), so
+   its rejection is never final: the same detector runs again without it, and
+   then the sector-based ``cv2.findChessboardCornersSB`` (exhaustive, accurate),
+   which finds boards the classic one misses (blur, strong perspective).  The
+   corners of either are refined with ``cv2.cornerSubPix``.  When neither finds
+   the whole board, ``findChessboardCornersSB`` with ``CALIB_CB_LARGER`` on a
+   small 4x3 pattern tells a board that is only partly in view (*partial*) from
+   no board at all (*not found*): the grid it sees must have board-like edges
+   and contrast, or it is texture;
 2. **sharp**: the board's edge width from ``cv2.estimateChessboardSharpness``
    (pixels for the 10 %-90 % rise from a black to a white square) is at most
-   ``max_edge_width_px``.  OpenCV's documentation advises below ~3 px; a
-   perfectly focused, anti-aliased edge measures ~1.7 px, and a Gaussian blur of
-   sigma s adds about 2.6 s in quadrature (rendered boards: 3.1 px at s = 1,
-   5.4 px at s = 2, so the limit passes up to about one pixel of blur).  The measure is the board's own, so it does not
-   depend on scene texture or on how much of the image the board fills (which
-   a whole-image Laplacian variance would);
+   ``max_edge_width_px``.  A perfectly focused, anti-aliased rendered edge
+   measures ~1.7 px, and a Gaussian blur of sigma s adds about 2.6 s in
+   quadrature (rendered boards: 3.1 px at s = 1, 5.4 px at s = 2, 6.7 px at
+   s = 2.5).  Real cameras measure more on their *sharp* photos: OpenCV's own
+   sample views (two 640x480 cameras, JPEG) measure 2.5-3.4 px.  OpenCV's
+   advice of ~3 px rejected half of those, so the limit is 5 px: it passes a
+   sharp real photo and up to about 1.7 px of blur, and refuses a sharp real
+   photo blurred by sigma 2 (~6 px).  The measure is the board's own, so it does
+   not depend on scene texture or on how much of the image the board fills
+   (which a whole-image Laplacian variance would);
 3. **new**: the mean distance between its corners and those of every view
    already kept is at least ``min_shift_px`` (also against the reversed corner
    order: OpenCV may number a board turned by 180 degrees from the other end).
@@ -34,13 +47,20 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-# Blur threshold: OpenCV's advice for estimateChessboardSharpness (module docstring).
-MAX_EDGE_WIDTH_PX = 3.0
+# Blur threshold for estimateChessboardSharpness's edge width (module docstring).
+MAX_EDGE_WIDTH_PX = 5.0
 # Near-duplicate threshold: mean corner displacement against every kept view.
 MIN_SHIFT_PX = 15.0
 
-_DETECT_FLAGS = (cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-                 | cv2.CALIB_CB_FAST_CHECK)
+_CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+_SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+# "Partly in view": a grid of at least this many inner corners seen by
+# findChessboardCornersSB(CALIB_CB_LARGER), with edges no wider than twice the blur
+# limit and black-to-white contrast of at least _PARTIAL_MIN_CONTRAST grey levels
+# (smoothed noise makes grids of 12-18 "corners" with 15-25 px edges and ~70-130
+# levels; a real board cut by the image edge measures 5-6 px and ~190 levels).
+_PARTIAL_PATTERN = (4, 3)
+_PARTIAL_MIN_CONTRAST = 100.0
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 _CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-12)
 
@@ -100,16 +120,62 @@ class View:
     edge_width_px: float
 
 
-def detect_corners(grey: np.ndarray, pattern: Pattern) -> np.ndarray | None:
-    """All inner corners (N, 2) float32, refined to sub-pixel, or None if not all were found."""
-    found, corners = cv2.findChessboardCorners(grey, pattern.size, flags=_DETECT_FLAGS)
-    if not found or corners is None or len(corners) != pattern.count:
-        return None
-    corners = corners.reshape(-1, 2).astype(np.float32)
+@dataclass(frozen=True)
+class Detection:
+    """What the detectors saw in one frame.
+
+    ``corners`` (N, 2) float32 refined to sub-pixel when the whole board was found,
+    else None; ``detector`` names the detector that found it (``classic``,
+    ``classic, after the fast check refused`` or ``sector-based``); ``partial`` is
+    the number of inner corners of a board only partly in view (0: none seen).
+    """
+    corners: np.ndarray | None
+    detector: str = ""
+    partial: int = 0
+
+
+def find_board(grey: np.ndarray, pattern: Pattern) -> Detection:
+    """The whole board in a grey frame, by the detectors of the module docstring, in order."""
+    found, corners = cv2.findChessboardCorners(grey, pattern.size,
+                                               flags=_CLASSIC_FLAGS | cv2.CALIB_CB_FAST_CHECK)
+    detector = "classic"
+    if not found:
+        # The fast check is only a pre-filter: its "no" is asked again in full.
+        found, corners = cv2.findChessboardCorners(grey, pattern.size, flags=_CLASSIC_FLAGS)
+        detector = "classic, after the fast check refused"
+    if not found:
+        found, corners = cv2.findChessboardCornersSB(grey, pattern.size, flags=_SB_FLAGS)
+        detector = "sector-based"
+    if found and corners is not None and len(corners) == pattern.count:
+        return Detection(_refine(grey, corners.reshape(-1, 2).astype(np.float32), pattern),
+                         detector)
+    return Detection(None, "", _partial_corners(grey, pattern))
+
+
+def _refine(grey: np.ndarray, corners: np.ndarray, pattern: Pattern) -> np.ndarray:
     win = _subpix_half_window(corners, pattern)
     refined = cv2.cornerSubPix(grey, corners.reshape(-1, 1, 2), (win, win), (-1, -1),
                                _SUBPIX_CRITERIA)
     return refined.reshape(-1, 2)
+
+
+def _partial_corners(grey: np.ndarray, pattern: Pattern) -> int:
+    """Inner corners of a board-like grid smaller than the pattern, or 0."""
+    ok, corners, meta = cv2.findChessboardCornersSBWithMeta(
+        grey, _PARTIAL_PATTERN, cv2.CALIB_CB_LARGER | cv2.CALIB_CB_EXHAUSTIVE)
+    if not ok or corners is None or meta is None:
+        return 0
+    rows, cols = meta.shape
+    retval, _ = cv2.estimateChessboardSharpness(grey, (cols, rows), corners)
+    width, dark, bright = (float(v) for v in retval[:3])
+    if not (width <= 2 * MAX_EDGE_WIDTH_PX and bright - dark >= _PARTIAL_MIN_CONTRAST):
+        return 0                                     # texture, not a board
+    return min(len(corners), pattern.count - 1)
+
+
+def detect_corners(grey: np.ndarray, pattern: Pattern) -> np.ndarray | None:
+    """All inner corners (N, 2) float32, refined to sub-pixel, or None if not all were found."""
+    return find_board(grey, pattern).corners
 
 
 def _subpix_half_window(corners: np.ndarray, pattern: Pattern) -> int:
@@ -142,41 +208,57 @@ def corner_shift_px(a: np.ndarray, b: np.ndarray) -> float:
 class ViewSelector:
     """Offers frames one by one; keeps sharp, new views of the whole board.
 
-    ``counts`` says what happened to every frame: ``kept``, ``no_board``,
-    ``blurred``, ``duplicate``.  Blur is tested before novelty so that a blurred
-    copy of a kept view is reported as blurred (the reason to fix the capture).
+    ``counts`` says what happened to every frame: ``kept``, ``no_board`` (not
+    found), ``partial`` (a board only partly in view), ``blurred``, ``duplicate``;
+    ``reason`` is the last frame's verdict in words.  Blur is tested before
+    novelty so that a blurred copy of a kept view is reported as blurred (the
+    reason to fix the capture).
     """
     pattern: Pattern
     max_edge_width_px: float = MAX_EDGE_WIDTH_PX
     min_shift_px: float = MIN_SHIFT_PX
     views: list[View] = field(default_factory=list)
-    counts: dict = field(default_factory=lambda: dict(frames=0, kept=0, no_board=0,
+    counts: dict = field(default_factory=lambda: dict(frames=0, kept=0, no_board=0, partial=0,
                                                       blurred=0, duplicate=0))
+    reason: str = ""
 
     def offer(self, grey: np.ndarray, seq: int) -> str:
         """Test one grey frame; returns the verdict (a key of ``counts``)."""
         self.counts["frames"] += 1
-        verdict, view = self._judge(grey, seq)
+        verdict, view, self.reason = self._judge(grey, seq)
         self.counts[verdict] += 1
         if view is not None:
             self.views.append(view)
         return verdict
 
-    def _judge(self, grey, seq) -> tuple[str, View | None]:
-        corners = detect_corners(grey, self.pattern)
-        if corners is None:
-            return "no_board", None
-        width = edge_width_px(grey, self.pattern, corners)
+    def _judge(self, grey, seq) -> tuple[str, View | None, str]:
+        p = self.pattern
+        found = find_board(grey, p)
+        if found.corners is None:
+            if found.partial:
+                return "partial", None, (f"partial: a board of {found.partial} inner corners is "
+                                         f"in view, not the whole {p.cols}x{p.rows}; bring all "
+                                         f"of it into the image")
+            return "no_board", None, f"not found: no {p.cols}x{p.rows} chessboard"
+        corners = found.corners
+        width = edge_width_px(grey, p, corners)
         if width > self.max_edge_width_px:
-            return "blurred", None
-        if any(corner_shift_px(corners, v.corners) < self.min_shift_px for v in self.views):
-            return "duplicate", None
-        return "kept", View(seq, corners, width)
+            return "blurred", None, (f"blurred: edge width {width:.2f} px > "
+                                     f"{self.max_edge_width_px:g} px (--max-edge-width)")
+        for v in self.views:
+            shift = corner_shift_px(corners, v.corners)
+            if shift < self.min_shift_px:
+                return "duplicate", None, (f"near-duplicate of frame {v.seq}: corners moved "
+                                           f"{shift:.1f} px < {self.min_shift_px:g} px "
+                                           f"(--min-shift)")
+        return "kept", View(seq, corners, width), (f"kept ({found.detector} detector, edge "
+                                                   f"width {width:.2f} px)")
 
     def summary(self) -> str:
         c = self.counts
         return (f"{c['frames']} frames: {c['kept']} views kept, {c['blurred']} blurred, "
-                f"{c['duplicate']} near-duplicate, {c['no_board']} without the whole board")
+                f"{c['duplicate']} near-duplicate, {c['no_board'] + c['partial']} without the "
+                f"whole board ({c['partial']} partial, {c['no_board']} not found)")
 
 
 @dataclass(frozen=True)

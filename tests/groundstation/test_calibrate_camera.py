@@ -350,8 +350,9 @@ def test_too_few_views_is_an_error_that_writes_nothing(tmp_path, views):
     out = tmp_path / "cam.toml"
     out.write_text("# the previous calibration\n")
     with pytest.raises(CalibrationError, match=r"only 4 usable chessboard views, need at least "
-                                               r"10.*5 frames: 4 views kept, 0 blurred, "
-                                               r"1 near-duplicate, 0 without the whole board"):
+                                               r"6 \(--min-views\).*5 frames: 4 views kept, 0 "
+                                               r"blurred, 1 near-duplicate, 0 without the whole "
+                                               r"board.*To do: .*more angles.*image's corners"):
         calcam.main(parse("--video", str(folder), "--out", str(out)))
     assert out.read_text() == "# the previous calibration\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam.toml", "few"]
@@ -386,11 +387,32 @@ def test_a_source_that_cannot_be_opened_is_named(tmp_path):
         calcam.main(parse("--video", str(tmp_path), "--square", "-1"))
 
 
-def test_frames_of_another_size_ask_for_width_and_height(tmp_path, views):
+def test_the_frame_size_is_the_sources_and_width_height_only_check_it(tmp_path, views):
+    """A folder says its size; --width/--height that disagree, or an image of another size
+    among the others, are errors naming the sizes and the file."""
     folder = tmp_path / "small"
     write_folder(folder, [cv2.resize(views[0][0], (320, 240))])
-    with pytest.raises(CalibrationError, match=r"320x240.*640x480.*--width/--height"):
-        calcam.main(parse("--video", str(folder)))
+    assert calcam.source_size(str(folder)) == (320, 240)
+    with pytest.raises(CalibrationError, match=r"small: its frames are 320x240, not 640x480 as "
+                                               r"--width says"):
+        calcam.main(parse("--video", str(folder), "--width", "640", "--height", "480"))
+    with pytest.raises(CalibrationError, match=r"only 1 usable"):      # read at 320x240
+        calcam.main(parse("--video", str(folder), "--width", "320", "--height", "240",
+                          "--out", str(tmp_path / "cam.toml")))
+    mixed = tmp_path / "mixed"
+    write_folder(mixed, [views[0][0], views[1][0], cv2.resize(views[2][0], (320, 240))])
+    with pytest.raises(CalibrationError, match=r"320x240 but the camera is 640x480: image file "
+                                               r".*view2\.png is not the size of the folder's "
+                                               r"first image view0\.png"):
+        calcam.main(parse("--video", str(mixed)))
+    (mixed / "view2.png").write_bytes(b"not a png")
+    with pytest.raises(CalibrationError, match=r"view2\.png could not be decoded"):
+        calcam.main(parse("--video", str(mixed)))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("no images here")
+    with pytest.raises(CalibrationError, match=r"cannot open --video .*empty.*holds no image"):
+        calcam.main(parse("--video", str(empty)))
 
 
 def test_the_selector_keeps_sharp_new_views_only(views):
