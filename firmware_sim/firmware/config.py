@@ -13,6 +13,7 @@ from .altitude import AltitudeParams
 from .arming import ArmingParams
 from .attitude import AttitudeGains
 from .observer import ObserverParams
+from .safety import SafetyParams
 from .sticks import RcCalibration, StabilizeParams
 
 # ArduCopter flight-mode numbers, so stock tools show the right names.
@@ -73,8 +74,19 @@ class FirmwareParams:
     land: LandParams = LandParams()
     mag_calibration: MagCalibration = MagCalibration()
     failsafe: FailsafeParams = FailsafeParams()
+    safety: SafetyParams = SafetyParams()
 
     def __post_init__(self):
+        # Rules across tables: a set where each value is in range can still be
+        # one no vehicle should fly (checked for a PARAM_SET and an EEPROM alike).
+        angle_max = self.safety.angle_max_deg
+        for key, tilt in (("stabilize.max_tilt_deg", self.stabilize.max_tilt_deg),
+                          ("arming.max_tilt_deg", self.arming.max_tilt_deg)):
+            if tilt > angle_max:
+                raise ConfigError("", key, f"{tilt} exceeds safety.angle_max_deg ({angle_max})")
+        if self.land.touchdown_height_m >= self.land.final_height_m:
+            raise ConfigError("", "land.touchdown_height_m", f"{self.land.touchdown_height_m} is not "
+                              f"below land.final_height_m ({self.land.final_height_m})")
         for name in ("mag_rate_hz", "sonar_rate_hz"):
             rate = getattr(self, name)
             if self.loop_rate_hz % rate:

@@ -27,6 +27,7 @@ from .config import (MODE_ALT_HOLD, MODE_GUIDED_NOGPS, MODE_LAND, MODE_NAMES, MO
                      FirmwareParams)
 from .mixer import Mixer
 from .observer import Observer, ObserverState
+from .safety import attitude_error_rad, compass_innovation_rad, limit_tilt
 from .sticks import Sticks, stabilize_setpoint, sticks_from_rc, throttle_thrust
 
 # ArduCopter's six flight-mode PWM bands on channel 5.
@@ -58,6 +59,10 @@ class FirmwareStatus:
     mag_reads: int = 0            # sub-rate task runs that found a new sample
     sonar_reads: int = 0
     last_message: str = ""
+    landed: bool = True
+    estimate_ok: bool = True          # the compass agrees with the attitude estimate
+    compass_innovation_rad: float = 0.0   # low-passed angle(m_b, R^T m_ref)
+    crashed: bool = False             # the crash check disarmed the vehicle
     # The last MESSAGES_KEPT texts (a long flight must not grow without bound);
     # messages_total counts every one, so a reader can tell what it missed.
     messages: deque = field(default_factory=lambda: deque(maxlen=MESSAGES_KEPT))
@@ -116,6 +121,10 @@ class Firmware:
         self._gyro_cal_sum = np.zeros(3)
         self._gyro_cal_n = 0
         self.gyro_offset_rad_s = np.zeros(3)
+        self._crash_timer_s = 0.0
+        self._innov_rad = 0.0
+        self._r33 = 1.0
+        self._sonar_new: float | None = None
 
     # ----------------------------------------------------------------- stages
     def _read_sensors(self, frame: hal.SensorFrame) -> None:
@@ -247,6 +256,25 @@ class Firmware:
             self.armed = False
             self._say(why)
 
+    @property
+    def landed(self) -> bool:
+        """On the ground as far as the firmware can tell: disarmed, or the height
+        estimate at the gear's touchdown height and not moving vertically."""
+        if not self.armed:
+            return True
+        lp = self.params.land
+        return self.height.height_m < lp.touchdown_height_m and abs(self.height.climb_rate_m_s) < 0.15
+
+    def disarm_request(self, force: bool = False) -> str | None:
+        """A ground station's disarm; the reason it was refused, or None (done).
+        ArduCopter refuses it in flight (a free fall) unless forced."""
+        if self.armed and not force and not self.landed:
+            why = f"Disarm refused: flying ({self.height.height_m:.2f} m); force with 21196"
+            self._say(why)
+            return why
+        self.disarm("Disarming motors")
+        return None
+
     def set_mode(self, mode: int) -> bool:
         if mode not in MODE_NAMES:
             return False
@@ -295,12 +323,14 @@ class Firmware:
         if (params.loop_rate_hz, params.mag_rate_hz, params.sonar_rate_hz) != (
                 self.params.loop_rate_hz, self.params.mag_rate_hz, self.params.sonar_rate_hz):
             raise ValueError("loop, magnetometer and sonar rates change only at boot")
-        self.params = params
-        self.observer = Observer(params.observer, params.mag_ref_ned_gauss)
-        cal = params.mag_calibration
-        self._mag_K = soft_iron_matrix(cal.scale, cal.misalignment_rad)
-        self._mag_K_inv = np.linalg.inv(self._mag_K)
-        self._mag_b = np.asarray(cal.offset_gauss)
+        old, self.params = self.params, params
+        if (params.observer, params.mag_ref_ned_gauss) != (old.observer, old.mag_ref_ned_gauss):
+            self.observer = Observer(params.observer, params.mag_ref_ned_gauss)
+        if params.mag_calibration != old.mag_calibration:
+            cal = params.mag_calibration
+            self._mag_K = soft_iron_matrix(cal.scale, cal.misalignment_rad)
+            self._mag_K_inv = np.linalg.inv(self._mag_K)
+            self._mag_b = np.asarray(cal.offset_gauss)
 
     def _failsafes(self) -> None:
         """Stale setpoint -> level, ALT_HOLD; GCS silent -> LAND.  Neither
@@ -328,7 +358,11 @@ class Firmware:
             s = Sticks(throttle=0.5)  # hands off: level, hold the sonar height
         if self.mode == MODE_GUIDED_NOGPS:
             self._yaw_target = float(to_euler(self.state.q)[2])
-            return self._guided_q, self._guided_thrust_n
+            sp = p.safety
+            t_max = self.vehicle.max_collective_thrust_n
+            thrust = min(max(self._guided_thrust_n, sp.guided_thrust_min * t_max),
+                         sp.guided_thrust_max * t_max)
+            return limit_tilt(self._guided_q, math.radians(sp.guided_tilt_max_deg)), thrust
         if not self.armed or s.throttle <= p.arming.max_throttle:
             # On the ground the yaw stick arms and disarms; it must not wind
             # up a heading the vehicle would snap to at take-off.
@@ -364,6 +398,34 @@ class Firmware:
         if self._touchdown_timer_s >= lp.touchdown_hold_s:
             self.disarm("Landed: disarming")
 
+    def _estimator_health(self) -> None:
+        """Low-passed compass innovation against the estimate (see safety.py);
+        the change of verdict is said once each way."""
+        sp = self.params.safety
+        if self._last["mag"] == self.tick_count:   # a fresh compass sample this tick
+            innov = compass_innovation_rad(to_matrix(self.state.q), self._mag,
+                                           self.params.mag_ref_ned_gauss)
+            a = min(1.0, self.mag_every * self.dt / sp.est_filter_s)
+            self._innov_rad += a * (innov - self._innov_rad)
+        ok = self._innov_rad <= math.radians(sp.est_innov_max_deg)
+        st = self.status
+        if ok != st.estimate_ok:
+            self._say("Estimator OK again" if ok else
+                      f"Estimator off: compass disagrees by {math.degrees(self._innov_rad):.0f} deg")
+        st.estimate_ok, st.compass_innovation_rad = ok, self._innov_rad
+
+    def _crash_check(self, q_d) -> None:
+        """Out of control (attitude error large) and not climbing for crash_time_s: disarm."""
+        sp = self.params.safety
+        crashing = (sp.crash_check and self.armed
+                    and attitude_error_rad(q_d, self.state.q) > math.radians(sp.crash_angle_err_deg)
+                    and self.height.climb_rate_m_s < sp.crash_climb_min_m_s)
+        self._crash_timer_s = self._crash_timer_s + self.dt if crashing else 0.0
+        if self._crash_timer_s >= sp.crash_time_s:
+            self._crash_timer_s = 0.0
+            self.status.crashed = True
+            self.disarm("Crash: disarming")
+
     # ------------------------------------------------------------------ tick
     def tick(self, frame: hal.SensorFrame) -> tuple[int, int, int, int]:
         self._read_sensors(frame)
@@ -375,6 +437,10 @@ class Firmware:
         self._failsafes()
         self._arm_logic(health)
         q_d, thrust = self._setpoint()
+        # ANGLE_MAX on every source: sticks, setpoints, failsafes.
+        q_d = limit_tilt(q_d, math.radians(self.params.safety.angle_max_deg))
+        self._estimator_health()
+        self._crash_check(q_d)
         torque = attitude_torque(q_d, self.state.q, self._gyro, self.state.bias_rad_s,
                                  self.params.attitude)  # (4.10)
         self._land_detector()
@@ -394,6 +460,7 @@ class Firmware:
             st.sonar_m = self._sonar_new
         st.q_desired, st.thrust_n, st.torque_n_m = q_d, thrust_out, torque
         st.pwm_us, st.mixer_saturated, st.health = pwm, saturated, health
+        st.landed = self.landed
         self.tick_count += 1
         return pwm
 

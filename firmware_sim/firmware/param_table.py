@@ -8,20 +8,34 @@ disagree about what is valid.  Values that only take effect at boot (loop and
 sensor rates) are listed read-only.
 
 :class:`ParamStore` also keeps the values the way the APM's EEPROM would:
-a small TOML-like ``name = value`` file, rewritten atomically on each change
-and applied over the configuration at the next start.
+a small TOML-like ``name = value`` file, rewritten atomically after each change
+by a writer thread (saves coalesce and never run in the 100 Hz tick) and
+applied over the configuration at the next start *as one set*: values that are
+only consistent together (RC1_TRIM = 1700 with RC1_MIN = 1600) load whatever
+their order in the file.  A file that cannot be applied does not stop the
+boot: the vehicle starts on the configuration's values and says so loudly.
+
+A single PARAM_SET is checked cheaply: the one value against its schema field
+(the loader's own check, :func:`flightmath.params._convert`), then the
+cross-field rules by rebuilding the frozen dataclasses on its path (their
+``__post_init__``).  The other values were valid already.  The full loader
+costs ~6 ms a call (``typing.get_type_hints`` re-evaluates every string
+annotation of every table); that is for the boot only.
 """
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
 import os
+import sys
 import tempfile
+import threading
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from flightmath.params import ConfigError, from_dict, to_dict
+from flightmath.params import ConfigError, _convert, from_dict, to_dict
 
 from .config import FirmwareParams
 
@@ -75,6 +89,12 @@ for _i, _axis in enumerate("XYZ"):
 _add("FS_SETPT_TMO", "failsafe.setpoint_timeout_s")
 _add("FS_GCS_TMO", "failsafe.gcs_timeout_s")
 _add("FS_RCOVR_TMO", "failsafe.rc_override_timeout_s")
+for _name, _f in (("ANGLE_MAX", "angle_max_deg"), ("FS_CRASH_CHECK", "crash_check"),
+                  ("CRASH_ANG_ERR", "crash_angle_err_deg"), ("CRASH_CLIMB_MIN", "crash_climb_min_m_s"),
+                  ("CRASH_TIME", "crash_time_s"), ("GUID_TILT_MAX", "guided_tilt_max_deg"),
+                  ("GUID_THR_MIN", "guided_thrust_min"), ("GUID_THR_MAX", "guided_thrust_max"),
+                  ("EST_INNOV_MAX", "est_innov_max_deg"), ("EST_FILT_S", "est_filter_s")):
+    _add(_name, f"safety.{_f}")
 READ_ONLY = {"SCHED_LOOP_HZ": "loop_rate_hz", "SCHED_MAG_HZ": "mag_rate_hz",
              "SCHED_SONAR_HZ": "sonar_rate_hz"}
 NAMES = tuple(TABLE) + tuple(READ_ONLY)
@@ -93,11 +113,21 @@ def _replace_path(obj, path: str, value):
     return dataclasses.replace(obj, **{head: _replace_path(getattr(obj, head), rest, value)})
 
 
-def _field_type(path: str):
-    obj = FirmwareParams
+def _field_info(path: str):
+    """(element type, schema metadata) of a dotted field; evaluated once per name."""
+    obj, meta = FirmwareParams, {}
     for part in path.split("."):
+        meta = dict(next(f.metadata for f in dataclasses.fields(obj) if f.name == part))
         obj = typing.get_type_hints(obj)[part]
-    return obj
+    return obj, meta
+
+
+# name -> (path, index, element type, metadata): the schema lookups a PARAM_SET
+# needs, done at import instead of in the tick.
+_FIELDS = {}
+for _name, (_path, _index) in TABLE.items():
+    _tp, _meta = _field_info(_path)
+    _FIELDS[_name] = (_path, _index, typing.get_args(_tp)[0] if _index is not None else _tp, _meta)
 
 
 def get(params: FirmwareParams, name: str) -> float:
@@ -113,34 +143,150 @@ def get(params: FirmwareParams, name: str) -> float:
     return float(value)
 
 
-def with_value(params: FirmwareParams, name: str, value: float) -> FirmwareParams:
-    """A new FirmwareParams with one parameter changed; ConfigError if invalid."""
+def _typed(name: str, value) -> object:
+    """The float a PARAM_SET carries as the field's own type, checked against its spec."""
     if name in READ_ONLY:
         raise ConfigError("<param>", name, "read-only: takes effect only at boot")
     if name not in TABLE:
         raise ConfigError("<param>", name, "unknown parameter")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError("<param>", name, f"expected a number, got {type(value).__name__}")
     if not math.isfinite(value):
         raise ConfigError("<param>", name, f"expected a finite number, got {value!r}")
-    path, index = TABLE[name]
-    tp = _field_type(path)
-    elem = typing.get_args(tp)[0] if index is not None else tp
+    path, index, elem, meta = _FIELDS[name]
     if elem is str:
         if value not in (0.0, 1.0):
             raise ConfigError("<param>", name, "expected 0 (conditioned) or 1 (standard)")
-        new = _KINDS[int(value)]
-    elif elem is int:
+        return _KINDS[int(value)]
+    if elem is int:
         if value != int(value):
             raise ConfigError("<param>", name, f"expected an integer, got {value!r}")
-        new = int(value)
+        value = int(value)
     else:
-        new = float(value)
+        value = float(value)
+    key = path if index is None else f"{path}[{index}]"
+    try:
+        return _convert(value, elem, meta, "<param>", key)
+    except ConfigError as exc:
+        raise ConfigError("<param>", name, exc.problem) from None
+
+
+def with_value(params: FirmwareParams, name: str, value: float) -> FirmwareParams:
+    """A new FirmwareParams with one parameter changed; ConfigError if the value
+    is out of its range or makes the set inconsistent (the reason names the rule)."""
+    new = _typed(name, value)
+    path, index, _, _ = _FIELDS[name]
     if index is not None:
         old = list(_get_path(params, path))
         old[index] = new
         new = tuple(old)
-    # Re-validate the whole table through the schema (bounds and cross-field rules).
-    candidate = _replace_path(params, path, new)
-    return from_dict(to_dict(candidate), FirmwareParams, source="<param>")
+    # dataclasses.replace rebuilds each table on the path, so every __post_init__
+    # (cross-field rule) that could see this value runs.
+    try:
+        return _replace_path(params, path, new)
+    except ConfigError as exc:
+        table = path.rpartition(".")[0]
+        where = f"{table}.{exc.key}" if table and exc.key else exc.key
+        raise ConfigError("<param>", name, f"{where}: {exc.problem}") from None
+
+
+def with_values(params: FirmwareParams, values: dict[str, float], *,
+                source: str = "<param>") -> FirmwareParams:
+    """Every value applied at once, then the whole set validated once: the
+    result does not depend on the order of ``values``."""
+    data = to_dict(params)
+    for name, value in values.items():
+        new = _typed(name, value)
+        path, index, _, _ = _FIELDS[name]
+        *tables, leaf = path.split(".")
+        node = data
+        for t in tables:
+            node = node[t]
+        if index is not None:
+            node[leaf][index] = new
+        else:
+            node[leaf] = new
+    return from_dict(data, FirmwareParams, source=source)
+
+
+def parse_eeprom(text: str, source: str) -> dict[str, float]:
+    """``NAME = VALUE`` lines into a dict; ConfigError naming the line."""
+    values = {}
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        name, sep, value = (x.strip() for x in line.partition("="))
+        if not sep:
+            raise ConfigError(source, f"line {lineno}", "expected NAME = VALUE")
+        if name not in TABLE:
+            raise ConfigError(source, f"line {lineno} ({name})", "unknown or read-only parameter")
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise ConfigError(source, f"line {lineno} ({name})", f"not a number: {value!r}") from None
+    return values
+
+
+class EepromWriter:
+    """Saves parameter snapshots off the loop: the newest wins (coalescing), each
+    write is a temporary file renamed over the old one (a kill -9 mid-write leaves
+    the old file or the new one, never half of one)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._cond = threading.Condition()
+        self._pending: FirmwareParams | None = None
+        self._submitted = self._written = 0
+        self.writes = 0
+        self.errors: list[str] = []           # OSError texts (disk full, folder gone)
+        self._thread: threading.Thread | None = None
+        atexit.register(self.flush)
+
+    def submit(self, params: FirmwareParams) -> None:
+        with self._cond:
+            self._pending = params
+            self._submitted += 1
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="eeprom-writer", daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until everything submitted is on disk (or failed); False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._written >= self._submitted, timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None)
+                params, self._pending = self._pending, None
+                upto = self._submitted
+            try:
+                _save(self.path, params)
+                self.writes += 1
+            except OSError as exc:
+                self.errors.append(str(exc))
+            with self._cond:
+                self._written = upto
+                self._cond.notify_all()
+
+
+def _save(path: Path, params: FirmwareParams) -> None:
+    """Write every parameter, atomically: a crash never leaves half a file."""
+    lines = [f"{name} = {get(params, name)!r}" for name in TABLE]
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".eeprom.")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write("# firmware_sim EEPROM: parameters set over MAVLink\n" + "\n".join(lines) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 @dataclass
@@ -148,39 +294,36 @@ class ParamStore:
     """Current parameters plus their EEPROM file."""
     params: FirmwareParams
     path: Path | None = None
+    # Why the EEPROM was not applied at boot (the vehicle runs on the defaults), or None.
+    boot_problem: str | None = None
+
+    def __post_init__(self):
+        self._writer = EepromWriter(self.path) if self.path else None
 
     @classmethod
     def open(cls, params: FirmwareParams, path: str | Path | None) -> "ParamStore":
         store = cls(params, Path(path) if path else None)
         if store.path and store.path.exists():
-            store.params = store._load(store.path)
-        return store
-
-    def _load(self, path: Path) -> FirmwareParams:
-        params = self.params
-        for lineno, line in enumerate(path.read_text().splitlines(), 1):
-            line = line.split("#", 1)[0].strip()
-            if not line:
-                continue
-            name, sep, value = (x.strip() for x in line.partition("="))
-            if not sep:
-                raise ConfigError(str(path), f"line {lineno}", "expected NAME = VALUE")
             try:
-                params = with_value(params, name, float(value))
-            except ValueError as exc:
-                raise ConfigError(str(path), f"line {lineno} ({name})", str(exc)) from None
-        return params
+                values = parse_eeprom(store.path.read_bytes().decode("utf-8"), str(store.path))
+                store.params = with_values(params, values, source=str(store.path))
+            except (ConfigError, OSError, UnicodeDecodeError) as exc:
+                # Never refuse to boot over a saved file: fly the configuration's
+                # values, and say so where a person will see it.
+                store.boot_problem = f"EEPROM ignored, booted on defaults: {exc}"
+                print(f"firmware: {store.boot_problem}", file=sys.stderr, flush=True)
+        return store
 
     def set(self, name: str, value: float) -> FirmwareParams:
         self.params = with_value(self.params, name, value)
-        if self.path:
-            self._save()
+        if self._writer is not None:
+            self._writer.submit(self.params)
         return self.params
 
-    def _save(self) -> None:
-        """Write every parameter, atomically: a crash never leaves half a file."""
-        lines = [f"{name} = {get(self.params, name)!r}" for name in TABLE]
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".eeprom.")
-        with os.fdopen(fd, "w") as f:
-            f.write("# firmware_sim EEPROM: parameters set over MAVLink\n" + "\n".join(lines) + "\n")
-        os.replace(tmp, self.path)
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait for the EEPROM writer (tests, shutdown)."""
+        return self._writer.flush(timeout_s) if self._writer is not None else True
+
+    @property
+    def save_errors(self) -> list[str]:
+        return self._writer.errors if self._writer is not None else []

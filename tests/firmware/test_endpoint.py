@@ -146,7 +146,8 @@ def test_parameter_list_set_range_check_and_persistence(tmp_path):
     h.send(M.MAVLink_param_set_message(1, 1, b"OBS_TYPE", 1.0, M.MAV_PARAM_TYPE_REAL32))
     h.tick(2)
     assert h.sitl.firmware.observer.kind == "standard"
-    # A restart reads the EEPROM.
+    # A restart reads the EEPROM (saved by the writer thread: wait for it).
+    assert h.store.flush()
     h2 = Harness(eeprom=eeprom)
     assert h2.sitl.firmware.params.attitude.alpha_n_m == 3.5
     assert h2.sitl.firmware.params.observer.kind == "standard"
@@ -300,6 +301,12 @@ def test_parser_survives_random_and_mutated_packets(seed):
     h.ep.receive(bytes(blob))
     # Resynchronise: a stray length byte may swallow up to one packet's worth.
     h.ep.receive(b"\x00" * 280)
+    # The junk is worked off at the per-tick budget; each call is one tick's share.
+    for _ in range(len(blob) // 64 + 10):
+        if h.ep.rx_backlog == (0, 0):
+            break
+        h.ep.receive(b"")
+    assert h.ep.rx_backlog == (0, 0)
     before = h.ep.counters["tx_packets"]
     h.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                                           M.MAVLINK_MSG_ID_SYSTEM_TIME, 0, 0, 0, 0, 0, 0))
