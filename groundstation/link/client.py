@@ -133,7 +133,7 @@ class VehicleClient:
             raise
         if baud is None:
             baud = transport.baud if isinstance(transport, SerialTransport) else DEFAULT_BAUD
-        self._t0 = clock()
+        self._t0 = self._last_stamp = clock()
 
         self._cond = threading.Condition(threading.RLock())   # guards all state below
         self._send_lock = threading.Lock()
@@ -501,6 +501,13 @@ class VehicleClient:
             return self._stats.report(self._clock())
 
     @property
+    def link_lost(self) -> bool:
+        """Nothing heard for the stats' ``lost_after_s``: :attr:`vehicle_state`
+        (mode, armed) is what the vehicle said before that, not what it is."""
+        with self._cond:
+            return self._stats.link_lost(self._clock())
+
+    @property
     def timesync_synced(self) -> bool:
         with self._cond:
             return self._timesync.synced
@@ -544,11 +551,22 @@ class VehicleClient:
 
     # -- reader thread --------------------------------------------------------------
     def _read_loop(self) -> None:
+        # Nothing may end this thread but close(): without it no heartbeat,
+        # ack or parameter would ever be seen again.
         while not self._stop.is_set():
-            data = self._transport.read(4096, 0.05)
-            if not data:
-                continue
-            now = self._clock()
+            try:
+                self._read_once()
+            except Exception:
+                self.errors += 1
+                log.exception("MAVLink reader iteration failed; going on")
+                self._stop.wait(0.05)     # a persistent fault must not spin a core
+
+    def _read_once(self) -> None:
+        data = self._transport.read(4096, 0.05)
+        if not data:
+            return
+        try:
+            now = self._stamp()
             with self._cond:
                 self._stats.on_rx_bytes(now, len(data))
             try:
@@ -556,16 +574,29 @@ class VehicleClient:
             except Exception:  # robust parsing should make this unreachable
                 self.errors += 1
                 log.exception("MAVLink parser failed on %d bytes", len(data))
-                continue
+                msgs = []
             for msg in msgs:
                 try:
                     self._dispatch(msg, now)
                 except Exception:
                     self.errors += 1
                     log.exception("handling %s failed", msg.get_type())
+        finally:
+            # Counted as handled whatever happened to them, so a lockstep
+            # wait_rx_bytes never hangs on bytes that made a handler fail.
             with self._cond:
                 self._rx_done += len(data)
                 self._cond.notify_all()
+
+    def _stamp(self) -> float:
+        """The clock, or (if it raised) the last stamp it gave: bytes already
+        read are handled either way."""
+        try:
+            self._last_stamp = self._clock()
+        except Exception:
+            self.errors += 1
+            log.exception("client clock failed; stamping with the last good time")
+        return self._last_stamp
 
     def _dispatch(self, msg, now: float) -> None:
         mtype = msg.get_type()
@@ -577,11 +608,15 @@ class VehicleClient:
             self._tlog.write(msg.get_msgbuf())
         reply = None
         with self._cond:
-            self._stats.on_packet(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+            self._stats.on_packet(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), now)
             self._latest[mtype] = (now, msg)
             handler = self._handlers.get(mtype)
             if handler is not None:
-                reply = handler(msg, now)
+                try:
+                    reply = handler(msg, now)
+                except Exception:       # the listeners and waiters still hear of it
+                    self.errors += 1
+                    log.exception("handling %s failed", mtype)
             self._cond.notify_all()
             listeners = self._listeners
         if reply is not None:          # sent outside the state lock (lock order)

@@ -82,3 +82,56 @@ def test_round_trip_summary():
     rep = stats.report(0.0)
     assert rep.rtt_min_s == rtts.min() and rep.rtt_median_s == pytest.approx(np.median(rtts))
     assert "rtt" in rep.summary()
+
+
+def _stream(stats, rate_hz, t0, t1, seq0, jitter_rng=None, sysid=1, compid=1):
+    """Packets at ``rate_hz`` (seeded jitter of up to a tenth of a period) from t0
+    to t1; returns the next sequence number and time."""
+    n = int(round((t1 - t0) * rate_hz))
+    for i in range(n):
+        t = t0 + i / rate_hz
+        if jitter_rng is not None:
+            t += jitter_rng.uniform(0.0, 0.1) / rate_hz
+        stats.on_packet(sysid, compid, (seq0 + i) % 256, t)
+    return seq0 + n, t0 + n / rate_hz
+
+
+@pytest.mark.parametrize("unplug_s", [0.5, 2.9, 6.0, 17.3])
+def test_a_long_unplug_is_counted_from_the_time_gap_across_wraps(unplug_s):
+    """Issue 11 item 9: a 6 s unplug at 90 packets/s lost ~540; sequence numbers
+    alone said 540 mod 256.  The oracle is the number of packets not delivered."""
+    rng = np.random.default_rng(9)
+    stats = LinkStats()
+    seq, t = _stream(stats, 90.0, 0.0, 3.0, 17, rng)
+    dropped = int(round(unplug_s * 90.0))
+    seq, t = _stream(stats, 90.0, t + unplug_s, t + unplug_s + 3.0, seq + dropped, rng)
+    s = stats.streams[(1, 1)]
+    assert s.lost == dropped
+    assert s.received == int(round(6.0 * 90.0))
+
+
+def test_short_gaps_still_follow_the_sequence_numbers_exactly():
+    """A gap the time cannot tell better (a few packets) is counted as mavloss does,
+    even when the packets around it arrive irregularly."""
+    rng = np.random.default_rng(3)
+    stats = LinkStats()
+    seq, t = _stream(stats, 50.0, 0.0, 2.0, 250, rng)
+    stats.on_packet(1, 1, (seq + 5) % 256, t + 0.5)      # 5 lost, arriving late
+    assert stats.streams[(1, 1)].lost == 5
+
+
+def test_link_lost_after_silence_and_back_on_the_next_packet():
+    stats = LinkStats(lost_after_s=2.0)
+    assert not stats.report(0.0).link_lost                 # never up: not "lost"
+    _stream(stats, 10.0, 0.0, 1.0, 0)
+    assert not stats.report(1.5).link_lost
+    r = stats.report(3.5)
+    assert r.link_lost and r.silence_s == pytest.approx(3.5 - 0.9)
+    assert "LINK LOST" in r.summary()
+    stats.on_packet(1, 1, 10, 3.6)
+    assert not stats.report(3.7).link_lost
+
+
+def test_lost_after_must_be_positive():
+    with pytest.raises(ValueError, match="lost_after_s"):
+        LinkStats(lost_after_s=0.0)
