@@ -50,7 +50,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    from .process import serve
+    from .emulator import serve
     return serve(args, *_load_all(args.config_dir, args.world, args.firmware))
 
 

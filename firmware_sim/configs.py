@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import flowland_configs
 from flightmath.params import load
 from flightmath.vehicle import Vehicle
 
@@ -10,8 +11,8 @@ from .firmware.config import FirmwareParams
 from .world.sensors.config import SensorsConfig
 from .world.world import WorldParams
 
-# configs/ at the top of the repository (the package is installed editable).
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / "configs"
+# The built-in files (configs/ in a checkout, flowland_configs when installed).
+DEFAULT_DIR = flowland_configs.DIR
 
 
 def load_vehicle(path: str | Path | None = None) -> Vehicle:

@@ -128,9 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--seed", type=int, default=0, help="seed of the sum-of-sines motion")
     fig.set_defaults(func=cmd_figure)
     sitl = sub.add_parser("sitl", help="fly the mission against firmware-sim in its own process")
-    sitl.add_argument("--scenario", default=str(Path(__file__).resolve().parent.parent
-                                                / "configs" / "scenarios" / "land_static"),
-                      help="scenario folder (world.toml + mission.toml); default land_static")
+    sitl.add_argument("--scenario", default="land_static",
+                      help="a scenario folder (world.toml + mission.toml) or the name of a "
+                           "built-in one (hover_static, land_static, land_sine, "
+                           "land_sum_of_sines, land_moving_deck); default land_static")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--json", action="store_true", help="print one JSON summary line")
     sitl.add_argument("--max-time", type=float, default=120.0,
@@ -150,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_run_parser(sub) -> None:
-    configs = Path(__file__).resolve().parent.parent / "configs"
+    import flowland_configs
+    configs = flowland_configs.DIR
     run = sub.add_parser("run", help="fly the mission on hardware (serial radio + video)",
                          description="Fly the mission: take off, hover on flow, land (or hover "
                                      "until told).  Keys (stdin): h hold, l land, a abort (the "

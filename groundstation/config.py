@@ -17,12 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import flowland_configs
 from flightmath.params import load
 
 from .control.flow_control import FlowGains
 from .mission import MissionParams
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = flowland_configs.DIR
 DEFAULT_CONFIG = CONFIGS / "groundstation.toml"
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightmath.clock import StallInjector
 from flightmath.mavlink_codec import mavlink
 from flightmath.quaternion import from_euler, mul, to_euler
 from flightmath.vehicle import Vehicle
@@ -70,6 +71,10 @@ class FlightLoop:
         # us), and the client has no ticker thread: the loop services it.
         self.lockstep = lockstep
         self.telemetry_wait_s = 0.0 if lockstep else 0.08
+        # Real time: a frame late by 0.2 s is a step without one (the mission
+        # sees the flow missing).  Lockstep: never decide by the wall clock.
+        self.frame_timeout_s = 120.0 if lockstep else 0.2
+        self._stall = StallInjector.from_env(salt=2)     # a test hook; nothing unless set
         self.want_mode: str | None = None
         self._mode_sent_s = -math.inf
         self._disarm_sent_s = -math.inf
@@ -207,7 +212,12 @@ class FlightLoop:
     def step(self) -> bool:
         """One frame's work; False when the mission is over."""
         c = self.client
-        frame = self.source.read(timeout_s=0.2)
+        self._stall.maybe_stall()
+        frame = self.source.read(timeout_s=self.frame_timeout_s)
+        if frame is None and self.lockstep:
+            # In lockstep a frame always comes (the simulation waits for us):
+            # none means the emulator ended the stream, or hung for minutes.
+            return False
         now = c.now_s()
         est = None
         if frame is not None and c.timesync_synced:

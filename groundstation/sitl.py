@@ -12,15 +12,20 @@ emulator flies in) and ``mission.toml`` (:class:`groundstation.mission.MissionPa
 from __future__ import annotations
 
 import json
+import queue
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 
+import flowland_configs
+from flightmath._jit import compiled_signatures
 from flightmath.camera import CameraParams
 from flightmath.mavlink_codec import make_codec
 from flightmath.params import load
@@ -33,8 +38,9 @@ from .link.client import VehicleClient
 from .link.lockstep import LockstepPeer, SteppedClock
 from .mission import MissionParams, Phase
 from .video.sources import open_source
+from .warmup import warm_up
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = flowland_configs.DIR
 
 
 class TruthRecorder:
@@ -52,6 +58,7 @@ class TruthRecorder:
         self._att = None
         self._latest: int | None = None     # time_usec of the newest complete row
         self._stop = False
+        self.datagrams = 0                  # one per TruthPublisher.publish
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -61,6 +68,7 @@ class TruthRecorder:
                 data = self.sock.recv(8192)
             except OSError:
                 continue
+            self.datagrams += 1
             for m in self._codec.parse_buffer(data) or []:
                 kind = m.get_type()
                 if kind == "SIM_STATE":      # sent just before its instant's DEBUG_VECTs
@@ -73,6 +81,13 @@ class TruthRecorder:
                     if len(row) >= 5:
                         self._latest = m.time_usec
 
+    def wait_rows(self, sent: int, timeout_s: float) -> bool:
+        """Wait until ``sent`` datagrams have arrived (the emulator's count)."""
+        deadline = time.monotonic() + timeout_s
+        while self.datagrams < sent and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return self.datagrams >= sent
+
     def latest(self) -> dict | None:
         """The newest complete truth row (for live telemetry), or None."""
         key = self._latest
@@ -80,8 +95,8 @@ class TruthRecorder:
 
     def table(self) -> dict[str, np.ndarray]:
         keys = sorted(k for k, v in self.rows.items() if len(v) >= 5)   # complete rows
-        t = np.array(keys) * 1e-6
-        get = lambda name: np.array([self.rows[k][name] for k in keys])  # noqa: E731
+        t = np.array(keys, dtype=float) * 1e-6
+        get = lambda name: np.array([self.rows[k][name] for k in keys], float).reshape(-1, 3)  # noqa: E731
         out = {"t": t, "pos": get("TRUTH_POS"), "vel": get("TRUTH_VEL"), "deck": get("TRUTH_DECK"),
                "centre": get("TRUTH_DCEN")}
         out["att"] = np.array([self.rows[k]["ATT"] for k in keys]).reshape(-1, 3)
@@ -149,44 +164,126 @@ def _publish_truth(tel, row: dict | None) -> None:
     tel.positions(row["t"], true_ned=(pos[0] - centre[0], pos[1] - centre[1], pos[2] + deck[0]))
 
 
-def _start_emulator(cmd: list[str]) -> tuple[subprocess.Popen, dict[str, str]]:
-    """Start ``firmware-sim`` and read the ports it prints (``name: value`` lines)."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ports: dict[str, str] = {}
-    wanted = ("link-stable", "video")
-    while not all(k in ports for k in wanted):
-        line = proc.stdout.readline()
-        if not line:
-            _, err = proc.communicate(timeout=10)
-            raise RuntimeError("firmware-sim exited before it was ready:\n" + err.strip()[-2000:])
-        name, _, value = line.partition(":")
-        if value.strip():
-            ports[name.strip()] = value.split()[0]
-    return proc, ports
+class Emulator:
+    """``firmware-sim`` as a child process, and what it says on stdout.
+
+    Its stdout is read by a thread from the start: ``name: value`` lines, the
+    ports first, ``ready:`` once its kernels are compiled, ``summary: {json}``
+    at exit.  stderr is kept (the last lines) for error messages.  The child
+    is told to die with us (PR_SET_PDEATHSIG on Linux), so even a ground
+    station killed with SIGKILL leaves no emulator and no radio folder behind.
+    """
+
+    def __init__(self, cmd: list[str]):
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=_die_with_parent)
+        self.lines: queue.Queue = queue.Queue()
+        self.stderr_tail: deque = deque(maxlen=200)
+        self.summary: dict | None = None
+        self._threads = [threading.Thread(target=self._read_stdout, daemon=True),
+                         threading.Thread(target=self._read_stderr, daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _read_stdout(self):
+        for line in self.proc.stdout:
+            name, _, value = line.partition(":")
+            if name == "summary":
+                try:
+                    self.summary = json.loads(value)
+                except json.JSONDecodeError:
+                    self.stderr_tail.append(f"unreadable summary line: {line.strip()[:200]}")
+            self.lines.put((name.strip(), value.strip()))
+        self.lines.put(None)
+
+    def _read_stderr(self):
+        for line in self.proc.stderr:
+            self.stderr_tail.append(line.rstrip())
+
+    def wait_ready(self, timeout_s: float = 300.0, say=None) -> dict[str, str]:
+        """The ports it announced, once it says ``ready``.  A first run compiles
+        its kernels (~30 s on two cores): ``say`` hears what we wait for."""
+        ports: dict[str, str] = {}
+        start = time.monotonic()
+        told = False
+        while "ready" not in ports:
+            left = timeout_s - (time.monotonic() - start)
+            if left <= 0:
+                raise RuntimeError(f"firmware-sim not ready after {timeout_s:g} s:\n" + self.tail())
+            try:
+                item = self.lines.get(timeout=min(left, 2.0))
+            except queue.Empty:
+                if say is not None and not told:
+                    say("waiting for firmware-sim to compile its kernels (first run only)")
+                    told = True
+                continue
+            if item is None:
+                self.proc.wait(10)
+                raise RuntimeError("firmware-sim exited before it was ready:\n" + self.tail())
+            name, value = item
+            if value:
+                ports[name] = value.split()[0]
+        return ports
+
+    def tail(self) -> str:
+        time.sleep(0.05)     # let the stderr thread catch up with a process that just ended
+        return "\n".join(self.stderr_tail)[-2000:]
+
+    def stop(self, timeout_s: float = 10.0) -> dict | None:
+        """SIGTERM, wait, and the summary it wrote (None if it wrote none)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        for t in self._threads:
+            t.join(2.0)
+        return self.summary
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the ground station dies (Linux)."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool = False,
         lockstep: bool = False, video_latency_ms: float = 40.0, compute_ms: float = 10.0,
-        gains: FlowGains | None = None, rerun: str | None = None) -> dict:
+        gains: FlowGains | None = None, rerun: str | None = None,
+        extra_emulator_args: tuple[str, ...] = ()) -> dict:
     """Fly the scenario's mission against ``firmware-sim`` in its own process.
 
     ``max_time_s`` bounds the wall-clock time; in lockstep the mission also
-    ends after ``max_time_s`` of simulated time.
+    ends after ``max_time_s`` of simulated time.  KeyboardInterrupt (Ctrl-C,
+    or SIGTERM as :func:`main` maps it) ends the flight early: the emulator is
+    stopped and the summary says ``interrupted``.
     """
     mission = load(scenario / "mission.toml", MissionParams)
     vehicle = load(CONFIGS / "vehicle.toml", Vehicle)
     camera = load(CONFIGS / "camera.toml", CameraParams)
+    say = (lambda m: print(f"groundstation: {m}", file=sys.stderr, flush=True)) if verbose else None
     truth = TruthRecorder()
     cmd = [sys.executable, "-m", "firmware_sim.cli", "--seed", str(seed), "--video", "0",
            "--video-latency-ms", str(video_latency_ms), "--truth-udp", str(truth.port),
-           "--world", str(scenario / "world.toml")]
+           "--world", str(scenario / "world.toml"), *extra_emulator_args]
     if lockstep:
         cmd += ["--lockstep", "--compute-ms", str(compute_ms)]
     start = time.monotonic()
-    proc, ports = _start_emulator(cmd)
+    emulator = Emulator(cmd)
     loop = None
+    interrupted = False
     phases: list[tuple[float, str]] = []
+    signatures_ready = None
     try:
+        warm_up(camera)                       # while the emulator warms up too
+        ports = emulator.wait_ready(say=say)
+        signatures_ready = compiled_signatures()
         if lockstep:
             clock = SteppedClock()
             client = VehicleClient(f"{ports['link-stable']},57600", clock=clock, ticker=False)
@@ -205,81 +302,110 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             if rerun:
                 from .telemetry import RerunTelemetry
                 loop.telemetry = RerunTelemetry(rerun)
-            while time.monotonic() - start < max_time_s:
-                more = loop.step()
-                if loop.telemetry is not None:
-                    _publish_truth(loop.telemetry, truth.latest())
-                name = loop.state.phase.value
-                t_v = client.host_to_vehicle_s(client.now_s()) if client.timesync_synced else 0.0
-                if not phases or phases[-1][1] != name:
-                    phases.append((t_v, name))
-                    if verbose:
-                        print(f"{t_v:7.2f} {name}", file=sys.stderr, flush=True)
-                if not more or (lockstep and client.now_s() > max_time_s):
-                    break
-                if (mission.mission == "hover" and name == Phase.HOVER.value
-                        and t_v - phases[-1][0] >= mission.hover_s + 0.2):
-                    break        # a hover mission hovers until told: here, hover_s
-            # The last truth samples are in flight on UDP.  In lockstep the
-            # last frame is left unanswered, so the emulator stops exactly
-            # there (the same tick every run) instead of running on a frame.
-            time.sleep(0.3)
+            try:
+                while time.monotonic() - start < max_time_s:
+                    more = loop.step()
+                    if loop.telemetry is not None:
+                        _publish_truth(loop.telemetry, truth.latest())
+                    name = loop.state.phase.value
+                    t_v = client.host_to_vehicle_s(client.now_s()) if client.timesync_synced else 0.0
+                    if not phases or phases[-1][1] != name:
+                        phases.append((t_v, name))
+                        if verbose:
+                            print(f"{t_v:7.2f} {name}", file=sys.stderr, flush=True)
+                    if not more or (lockstep and client.now_s() > max_time_s):
+                        break
+                    if (mission.mission == "hover" and name == Phase.HOVER.value
+                            and t_v - phases[-1][0] >= mission.hover_s + 0.2):
+                        break        # a hover mission hovers until told: here, hover_s
+            except KeyboardInterrupt:
+                interrupted = True
+            # In lockstep the last frame is left unanswered, so the emulator
+            # stops exactly there (the same tick every run) instead of running on.
             source.close(ack=not lockstep)
             if loop.telemetry is not None:
                 loop.telemetry.close()
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
-        proc.terminate()
-        _, err = proc.communicate(timeout=10)
+        emu_summary = emulator.stop()
+        # Every truth row the emulator sent is on the loopback: wait for them
+        # all (by count, not by time), so the summary is the same every run.
+        if emu_summary is not None:
+            truth.wait_rows(emu_summary.get("truth_rows", 0), timeout_s=5.0)
         truth.close()
+    emu_summary = emu_summary or {}
     touched = any(p == Phase.TOUCHDOWN.value for _, p in phases)
-    misses = ticks = None
-    latency = {}
-    for line in err.splitlines():
-        if line.startswith("ticks:"):
-            ticks = int(line.split()[1])
-            misses = int(line.split("overruns:")[1].split()[0])
-        elif line.startswith("latency:") and "median" in line:
-            f = line.split()
-            latency = {"latency_sim_ms": float(f[f.index("sim_ms") + 2]),
-                       "latency_wall_ms": float(f[f.index("wall_ms") + 2])}
-        elif line.startswith("firmware-sim:") and verbose:
-            print(line, file=sys.stderr)
     table = truth.table()
-    summary = summarise(table, phases, touched, time.monotonic() - start, misses)
-    summary["ticks"] = ticks
-    summary.update(latency)
+    summary = summarise(table, phases, touched, time.monotonic() - start,
+                        emu_summary.get("overruns"))
+    summary["interrupted"] = interrupted
+    summary["ticks"] = emu_summary.get("ticks")
+    lat = emu_summary.get("latency", {})
+    if "sim_ms_median" in lat:
+        summary["latency_sim_ms"] = lat["sim_ms_median"]
+        summary["latency_wall_ms"] = lat["wall_ms_median"]
+    summary["jit_compiles_after_ready"] = {
+        "emulator": emu_summary.get("jit_compiles_after_ready"),
+        "groundstation": None if signatures_ready is None else compiled_signatures() - signatures_ready}
+    summary["truth_rows_lost"] = max(0, emu_summary.get("truth_rows", 0) - truth.datagrams)
     summary["phases"] = [f"{t:.2f} {p}" for t, p in phases]
     summary["mission_log"] = list(loop.state.log) if loop else []
     summary["flow_rows"] = loop.log.rows if loop else []
     summary["truth"] = {k: v.tolist() for k, v in table.items()}
+    summary["emulator"] = emu_summary
+    if verbose:
+        for line in emulator.stderr_tail:
+            if line.startswith("firmware-sim:") and "preparing" not in line:
+                print(line, file=sys.stderr)
     return summary
 
 
+# Fields of the summary that depend on the wall clock (everything else is the
+# same for the same seed in lockstep).
+WALL_CLOCK_FIELDS = ("wall_time_s", "latency_wall_ms", "deadline_misses", "interrupted")
+
+
 def main(args) -> int:
-    scenario = Path(args.scenario)
-    if not (scenario / "world.toml").exists() or not (scenario / "mission.toml").exists():
-        print(f"groundstation sitl: {scenario} is not a scenario folder "
-              "(needs world.toml and mission.toml)", file=sys.stderr)
+    """Exit 0: it landed (a hover scenario: it hovered); 1: it did not; 2: it
+    could not start (bad scenario, gains, --rerun, emulator); 128+N: stopped by
+    signal N (SIGINT 130, SIGTERM 143) -- the summary is printed all the same."""
+    try:
+        scenario = flowland_configs.scenario(args.scenario)
+        if args.rerun:
+            from .telemetry import parse_target
+            parse_target(args.rerun)          # a bad --rerun fails before anything starts
+        gains = load(Path(args.gains), FlowGains) if args.gains else None
+        mission = load(scenario / "mission.toml", MissionParams)   # named errors first
+    except (ValueError, OSError) as exc:
+        print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
-    if args.rerun:
-        from .telemetry import parse_target
-        parse_target(args.rerun)          # a bad --rerun fails before anything starts
-    gains = load(Path(args.gains), FlowGains) if args.gains else None
-    load(scenario / "mission.toml", MissionParams)    # named errors before anything starts
+    got = {}
+
+    def on_signal(signum, _frame):
+        got.setdefault("signal", signum)
+        raise KeyboardInterrupt
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
                       lockstep=args.lockstep, rerun=args.rerun, gains=gains)
     except RuntimeError as exc:                       # the emulator would not start
         print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    if summary["interrupted"]:
+        got.setdefault("signal", signal.SIGINT)
     if args.json:
-        print(json.dumps({k: v for k, v in summary.items() if k not in ("mission_log", "flow_rows", "truth")}))
+        print(json.dumps({k: v for k, v in summary.items()
+                          if k not in ("mission_log", "flow_rows", "truth", "emulator")}))
     else:
         for k, v in summary.items():
-            if k not in ("flow_rows", "truth"):
+            if k not in ("flow_rows", "truth", "emulator"):
                 print(f"{k}: {v}")
+    if "signal" in got:
+        return 128 + int(got["signal"])
     # The scenario's own mission decides what success is (not the schema default).
-    hover_only = load(scenario / "mission.toml", MissionParams).mission == "hover"
-    ok = summary["touched_down"] or (hover_only and summary["hover_drift_m"] is not None)
+    ok = summary["touched_down"] or (mission.mission == "hover" and summary["hover_drift_m"] is not None)
     return 0 if ok else 1
-

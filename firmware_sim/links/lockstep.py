@@ -107,7 +107,10 @@ class LockstepRadio(PtyPair):
 class LockstepVideo:
     """The SITL video link in lockstep: send a frame, wait for its ack."""
 
-    def __init__(self, port: int = 0, host: str = "127.0.0.1", timeout_s: float = 10.0):
+    # Only a ground station that hung for minutes ends a run by this limit (one
+    # that exits closes the socket); a slow one -- a loaded machine, a cold JIT
+    # cache -- is waited for, so the run stays the same run.
+    def __init__(self, port: int = 0, host: str = "127.0.0.1", timeout_s: float = 120.0):
         self.timeout_s = timeout_s
         self._listener = socket.create_server((host, port))
         self.port = self._listener.getsockname()[1]

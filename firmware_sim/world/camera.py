@@ -1128,6 +1128,16 @@ class Camera:
         img = self._finish(self._plain(params), params)
         return img.reshape(self.camera.height_px, self.camera.width_px)
 
+    def warm_up(self, position_ned_m, q_body_to_ned, t_s: float, platform=None) -> None:
+        """Compile the render kernels at one pose (:mod:`firmware_sim.warmup`), noise
+        and drift paths included, without touching what a capture changes: no
+        random draw, no frame counter, no drift state."""
+        params = self._frame_params(np.asarray(position_ned_m, dtype=float),
+                                    np.asarray(q_body_to_ned, dtype=float), t_s, platform)
+        img = self._plain(params)
+        self._finish(img, params, 1.01, 0.5, np.zeros(img.size, np.uint8))
+        self._finish(img, params)
+
     # ---- capture ----------------------------------------------------------------------
     def expose(self, position_ned_m, q_body_to_ned, velocity_ned_m_s, omega_body_rad_s,
                t_end_s: float, platform=None) -> Frame | None:

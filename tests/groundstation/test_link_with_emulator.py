@@ -88,7 +88,7 @@ def test_client_fetches_params_over_a_lossy_link(emulator):
 def test_client_survives_the_serial_port_vanishing(emulator, tmp_path):
     """The radio's USB serial port unplugged and replugged: the client reopens it."""
     from firmware_sim.links.radio import RadioLink
-    from firmware_sim.process import open_uart
+    from firmware_sim.pacing import open_uart
     # Here the bridge lives in the test, so the test can pull the plug; the
     # emulator runs on the far end through --serial.
     link = RadioLink()
