@@ -1,9 +1,12 @@
 """Magnetometer samples as CSV, as the thesis logged them (3.2.2): ``mx,my,mz`` in gauss.
 
-One header line ``mx,my,mz``, then one reading per line.  Reading is strict:
-a line with the wrong number of columns, a value that is not a number, or a
-NaN/inf is refused with the file and line number, so a truncated or mangled
-log never turns silently into a calibration.
+One header line ``mx,my,mz``, then one reading per line.  A log with more
+columns is read too when its header (the first line that is not a ``#``
+comment) names ``mx``, ``my`` and ``mz`` among them, e.g. an IMU's
+``ax,ay,az,mx,my,mz``: real loggers write all their sensors to one file.
+Reading is strict: a line with the wrong number of columns, a value that is not
+a number, or a NaN/inf is refused with the file and line number, so a truncated
+or mangled log never turns silently into a calibration.
 """
 from __future__ import annotations
 
@@ -32,18 +35,28 @@ def read_samples(path) -> np.ndarray:
     except UnicodeDecodeError as exc:
         raise SampleFileError(f"{path}: not a text file ({exc})") from None
     rows = []
+    columns, width, first = [0, 1, 2], 3, True
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         cells = [c.strip() for c in line.split(",")]
-        if lineno == 1 and [c.lower() for c in cells] == HEADER.split(","):
-            continue
-        if len(cells) != 3:
-            raise SampleFileError(f"{path}: line {lineno}: expected 3 columns (mx,my,mz), "
+        if first:
+            first = False
+            names = [c.lower() for c in cells]
+            if all(n in names for n in HEADER.split(",")):
+                if len(set(names)) != len(names):
+                    raise SampleFileError(f"{path}: line {lineno}: a column name is repeated: "
+                                          f"{line[:60]!r}")
+                columns = [names.index(n) for n in HEADER.split(",")]
+                width = len(names)
+                continue
+        if len(cells) != width:
+            raise SampleFileError(f"{path}: line {lineno}: expected {width} columns "
+                                  f"({'mx,my,mz' if width == 3 else 'as the header'}), "
                                   f"got {len(cells)}: {line[:60]!r}")
         try:
-            values = [float(c) for c in cells]
+            values = [float(cells[i]) for i in columns]
         except ValueError:
             raise SampleFileError(f"{path}: line {lineno}: not a number: {line[:60]!r}") from None
         if not all(math.isfinite(v) for v in values):
