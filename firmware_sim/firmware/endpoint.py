@@ -54,6 +54,7 @@ RX_QUEUE_LEN = 256               # parsed messages waiting; the oldest dropped b
 RX_BUDGET_PER_TICK = 24          # cost units handled per tick
 RX_COST = {"PARAM_SET": 4}       # a parameter change rebuilds tables and answers; others 1
 FAULT_REPORT_S = 1.0             # one STATUSTEXT a second per fault source, at most
+STATUSTEXT_CHUNKS = 4           # a long text: at most 199 characters
 PWM_OVERRIDE_US = (800, 2200)    # an RC override channel outside this (and not 0/65535) is refused
 
 # ArduPilot's stream groups (GCS_MAVLink, "SRx_" parameters).
@@ -101,6 +102,7 @@ class Endpoint:
         self._rx_bytes = bytearray()
         self._rx_msgs: deque = deque()
         self._params_dirty = False
+        self._text_id = 0
         self._reported: dict[str, int] = {}   # fault/warning key -> tick of its last STATUSTEXT
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": self._on_heartbeat, "TIMESYNC": self._on_timesync,
@@ -222,30 +224,34 @@ class Endpoint:
             result, detail = self._arm_disarm(msg.param1, msg.param2)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
             base, custom = _integral(msg.param1, 0, 255), _integral(msg.param2, 0, 2**32 - 1)
-            if base is None or custom is None:
-                result = self._bad_command(cmd, "param1 (base mode 0..255) and param2 (mode "
-                                           f"number) must be integers: {msg.param1!r}, {msg.param2!r}")
+            if base is None:
+                result = self._bad_command(cmd, "param1", msg.param1, "int 0..255")
+            elif custom is None:
+                result = self._bad_command(cmd, "param2", msg.param2, "a mode number")
             else:
                 result = self._set_mode(base, custom)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id = _integral(msg.param1, 0, 2**24 - 1)
-            if msg_id is None or not _finite(msg.param2):
-                result = self._bad_command(cmd, f"param1 (message id) {msg.param1!r}, param2 "
-                                           f"(interval us) {msg.param2!r}")
+            if msg_id is None:
+                result = self._bad_command(cmd, "param1", msg.param1, "a message id")
+            elif not _finite(msg.param2):
+                result = self._bad_command(cmd, "param2", msg.param2, "finite us")
             else:
                 result = self._set_interval(msg_id, msg.param2)
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             msg_id = _integral(msg.param1, 0, 2**24 - 1)
             if msg_id is None:
-                result = self._bad_command(cmd, f"param1 (message id) {msg.param1!r}")
+                result = self._bad_command(cmd, "param1", msg.param1, "a message id")
             else:
                 result = self._request_message(msg_id)
         self._send(M.MAVLink_command_ack_message(cmd, result, 0, detail, msg.get_srcSystem(),
                                                  msg.get_srcComponent()))
 
-    def _bad_command(self, cmd: int, why: str) -> int:
+    def _bad_command(self, cmd: int, field: str, value, want: str) -> int:
+        """DENIED, counted, and said (STATUSTEXT's 50 characters: field first)."""
         self.counters["commands_invalid"] += 1
-        self._warn(f"cmd:{cmd}", M.MAV_SEVERITY_WARNING, f"CMD {cmd} refused: {why}")
+        shown = f"{value:.6g}" if isinstance(value, float) else repr(value)
+        self._warn(f"cmd:{cmd}", M.MAV_SEVERITY_WARNING, f"CMD {cmd} refused: {field}={shown} not {want}")
         return M.MAV_RESULT_DENIED
 
     def _arm_disarm(self, arm: float, force: float) -> tuple[int, int]:
@@ -261,7 +267,7 @@ class Endpoint:
             # or with the force magic number in param2.
             refused = self.fw.disarm_request(force=force == DISARM_FORCE_MAGIC)
             return (M.MAV_RESULT_DENIED, 0) if refused else (M.MAV_RESULT_ACCEPTED, 0)
-        self._bad_command(M.MAV_CMD_COMPONENT_ARM_DISARM, f"param1 must be 0 or 1, got {arm!r}")
+        self._bad_command(M.MAV_CMD_COMPONENT_ARM_DISARM, "param1", arm, "0 or 1")
         return M.MAV_RESULT_DENIED, 0
 
     def _set_mode(self, base_mode: int, custom_mode: int) -> int:
@@ -417,7 +423,17 @@ class Endpoint:
         self.counters["tx_packets"] += 1
 
     def _statustext(self, severity: int, text: str) -> None:
-        self._send(M.MAVLink_statustext_message(severity, text[:50].encode()))
+        """STATUSTEXT; a text longer than its 50 bytes goes as MAVLink 2 chunks
+        (one ``id``, ``chunk_seq`` 0, 1, ...; the chunk shorter than 50 ends it),
+        so a refusal's whole reason arrives.  At most STATUSTEXT_CHUNKS chunks."""
+        raw = text.encode("ascii", "replace")
+        if len(raw) <= 50:
+            self._send(M.MAVLink_statustext_message(severity, raw, 0, 0))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        raw = raw[:50 * STATUSTEXT_CHUNKS - 1]
+        for seq, i in enumerate(range(0, len(raw) + 1, 50)):
+            self._send(M.MAVLink_statustext_message(severity, raw[i:i + 50], self._text_id, seq))
 
     def _boot_ms(self) -> int:
         return self.fw.tick_count * 1000 // self.fw.params.loop_rate_hz

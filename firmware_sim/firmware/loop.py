@@ -407,8 +407,11 @@ class Firmware:
                                            self.params.mag_ref_ned_gauss)
             a = min(1.0, self.mag_every * self.dt / sp.est_filter_s)
             self._innov_rad += a * (innov - self._innov_rad)
-        ok = self._innov_rad <= math.radians(sp.est_innov_max_deg)
         st = self.status
+        limit = math.radians(sp.est_innov_max_deg)
+        # Hysteresis (back to OK below 70 % of the limit): an innovation hovering
+        # at the limit must not fill the link with alternating texts.
+        ok = self._innov_rad <= (limit if st.estimate_ok else 0.7 * limit)
         if ok != st.estimate_ok:
             self._say("Estimator OK again" if ok else
                       f"Estimator off: compass disagrees by {math.degrees(self._innov_rad):.0f} deg")

@@ -107,10 +107,15 @@ def _get_path(obj, path: str):
 
 
 def _replace_path(obj, path: str, value):
+    """``obj`` with the field at ``path`` replaced; a cross-field rule's
+    ConfigError comes out keyed from ``obj`` (``rc.centre_us[0]``)."""
     head, _, rest = path.partition(".")
-    if not rest:
-        return dataclasses.replace(obj, **{head: value})
-    return dataclasses.replace(obj, **{head: _replace_path(getattr(obj, head), rest, value)})
+    if rest:
+        try:
+            value = _replace_path(getattr(obj, head), rest, value)
+        except ConfigError as exc:
+            raise ConfigError(exc.source, f"{head}.{exc.key}", exc.problem) from None
+    return dataclasses.replace(obj, **{head: value})
 
 
 def _field_info(path: str):
@@ -185,9 +190,7 @@ def with_value(params: FirmwareParams, name: str, value: float) -> FirmwareParam
     try:
         return _replace_path(params, path, new)
     except ConfigError as exc:
-        table = path.rpartition(".")[0]
-        where = f"{table}.{exc.key}" if table and exc.key else exc.key
-        raise ConfigError("<param>", name, f"{where}: {exc.problem}") from None
+        raise ConfigError("<param>", name, f"{exc.key}: {exc.problem}") from None
 
 
 def with_values(params: FirmwareParams, values: dict[str, float], *,
