@@ -121,3 +121,17 @@ def test_too_few_real_readings_are_refused(tmp_path, capsys, keep):
                      "--out", str(out)]) == 2
     assert "too few samples" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("body, why", [
+    ("ax,mx,my,mz,mx\n1,2,3,4,5\n", r"line 1: a column name is repeated"),
+    ("ax,ay,az,mx,my,mz\n1,2,3,4,5,6\n1,2,3,4,5\n", r"line 3: expected 6 columns \(as the header\)"),
+    ("# logged by hand\nax,mx,my,mz\n1,2,x,4\n", r"line 3: not a number"),
+])
+def test_a_named_column_log_is_read_strictly(tmp_path, body, why):
+    path = tmp_path / "log.csv"
+    path.write_text(body)
+    with pytest.raises(mag_csv.SampleFileError, match=why):
+        mag_csv.read_samples(path)
+    path.write_text("# comment first\nmz,ay,mx,my\n3,9,1,2\n")     # columns found by name
+    np.testing.assert_array_equal(mag_csv.read_samples(path), [[1.0, 2.0, 3.0]])
