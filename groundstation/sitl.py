@@ -259,8 +259,8 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
         extra_emulator_args: tuple[str, ...] = ()) -> dict:
     """Fly the scenario's mission against ``firmware-sim`` in its own process.
 
-    ``max_time_s`` bounds the wall-clock time; in lockstep the mission also
-    ends after ``max_time_s`` of simulated time.  KeyboardInterrupt (Ctrl-C,
+    ``max_time_s`` bounds the flight: wall-clock seconds from when both
+    processes are ready in real time, simulated seconds in lockstep.  KeyboardInterrupt (Ctrl-C,
     or SIGTERM as :func:`main` maps it) ends the flight early: the emulator is
     stopped and the summary says ``interrupted``.
     """
@@ -302,8 +302,12 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             if rerun:
                 from .telemetry import RerunTelemetry
                 loop.telemetry = RerunTelemetry(rerun)
+            flying = time.monotonic()
             try:
-                while time.monotonic() - start < max_time_s:
+                # Lockstep ends on simulated time alone (a wall-clock limit would
+                # make a slow machine's run a different run); real time on the
+                # wall clock from here, after both processes were ready.
+                while lockstep or time.monotonic() - flying < max_time_s:
                     more = loop.step()
                     if loop.telemetry is not None:
                         _publish_truth(loop.telemetry, truth.latest())

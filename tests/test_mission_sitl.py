@@ -22,7 +22,8 @@ from groundstation import sitl
 from groundstation.control.flow_control import FlowGains
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
-WALL_CLOCK_KEYS = ("wall_time_s", "latency_wall_ms")   # the only fields a rerun may change
+WALL_CLOCK_KEYS = sitl.WALL_CLOCK_FIELDS + ("emulator",)   # the only fields a rerun may change
+pytestmark = pytest.mark.slow
 
 
 def fly(name: str, seed: int = 0, lockstep: bool = True, max_time_s: float = 120.0,
@@ -44,7 +45,7 @@ def descent_jitter(run: dict, low_m: float, high_m: float) -> float:
 
 
 def _summary(run: dict) -> dict:
-    return {k: v for k, v in run.items() if k not in ("flow_rows", "truth", "mission_log")}
+    return {k: v for k, v in run.items() if k not in ("flow_rows", "truth", "mission_log", "emulator")}
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,9 @@ def test_landing_on_a_static_platform(static_landing):
     # descent (truth at 25 Hz; 2 mm is below anything a foot would feel).
     assert s["descent_max_rise_m"] <= 0.002, _summary(s)
     assert s["bounce_m"] <= 0.005, _summary(s)
-    assert s["phases"][-1].endswith("DONE") and s["deadline_misses"] == 0
+    assert s["phases"][-1].endswith("DONE")
+    # Ready meant ready: no kernel compiled in either process once the flight began.
+    assert s["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
 
 
 def test_a_fixed_landing_gain_oscillates_near_the_deck_and_the_schedule_does_not(static_landing):

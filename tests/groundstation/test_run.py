@@ -25,7 +25,7 @@ from groundstation.config import DEFAULT_CONFIG, load_groundstation_config
 from groundstation.control.flow_control import FlowGains
 from groundstation.mission import MissionParams
 from groundstation.operator import KeyboardOperator
-from groundstation.sitl import _start_emulator
+from groundstation.sitl import Emulator
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -34,17 +34,13 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture
 def emulator():
     """``(link path, video HOST:PORT)`` of a real-time ``firmware-sim``; stopped afterwards."""
-    proc, ports = _start_emulator([sys.executable, "-m", "firmware_sim.cli", "--video", "0",
-                                   "--video-latency-ms", "40"])
+    emu = Emulator([sys.executable, "-m", "firmware_sim.cli", "--video", "0",
+                    "--video-latency-ms", "40"])
     try:
+        ports = emu.wait_ready()
         yield ports["link-stable"], ports["video"]
     finally:
-        proc.terminate()
-        try:
-            proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+        emu.stop()
 
 
 @pytest.fixture

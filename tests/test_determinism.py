@@ -1,0 +1,70 @@
+"""A seed is one run: lockstep owes nothing to the wall clock (issue 10).
+
+The README's own command, ``groundstation sitl --lockstep --json``, flown four
+ways for each of two scenarios, must print the same summary but for the
+wall-clock fields (``groundstation.sitl.WALL_CLOCK_FIELDS``):
+
+* warm -- the JIT cache as the rest of the suite left it;
+* cold -- a fresh, empty numba cache for both processes (each compiles all of
+  its kernels: ~30 s on this machine), which used to change the run;
+* loaded -- a busy-loop process beside them eating a core;
+* stalled -- random pauses of up to 0.25 s injected into both processes'
+  loops (``FLOWLAND_TEST_STALL``), far longer than any frame's work.
+
+Each variant is a different wall-clock history; lockstep hands every byte and
+frame over by count, so none of it may show in the flight.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from groundstation.sitl import WALL_CLOCK_FIELDS
+
+pytestmark = pytest.mark.slow
+
+CASES = [("land_sine", 0), ("land_sum_of_sines", 3)]
+
+
+def _fly(scenario: str, seed: int, env: dict, cwd) -> dict:
+    cmd = [sys.executable, "-m", "groundstation", "sitl", "--lockstep", "--json",
+           "--scenario", scenario, "--seed", str(seed)]
+    r = subprocess.run(cmd, env={**os.environ, **env}, cwd=cwd, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _comparable(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in WALL_CLOCK_FIELDS}
+
+
+@pytest.mark.parametrize("scenario,seed", CASES)
+def test_four_wall_clock_histories_fly_one_run(scenario, seed, tmp_path):
+    variants = {
+        "warm": {},
+        "cold": {"NUMBA_CACHE_DIR": str(tmp_path / "empty-jit-cache")},
+        "stalled": {"FLOWLAND_TEST_STALL": "p=0.01,max_s=0.25,seed=5"},
+    }
+    runs = {}
+    # warm, cold and stalled side by side (load of their own), then one under a hog.
+    with ThreadPoolExecutor(len(variants)) as pool:
+        futures = {name: pool.submit(_fly, scenario, seed, env, tmp_path)
+                   for name, env in variants.items()}
+        runs = {name: f.result() for name, f in futures.items()}
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        runs["loaded"] = _fly(scenario, seed, {}, tmp_path)
+    finally:
+        hog.kill()
+        hog.wait()
+    assert runs["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
+    reference = _comparable(runs["warm"])
+    assert reference["touched_down"], reference
+    for name, summary in runs.items():
+        assert _comparable(summary) == reference, (name, summary, reference)
