@@ -5,6 +5,7 @@ the MAVLink parameter protocol.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from flightmath.params import ConfigError, spec
@@ -15,6 +16,8 @@ from .attitude import AttitudeGains
 from .observer import ObserverParams
 from .safety import SafetyParams
 from .sticks import RcCalibration, StabilizeParams
+
+MIN_HORIZONTAL_FIELD_G = 1e-3   # a reference field flatter than this gives no heading
 
 # ArduCopter flight-mode numbers, so stock tools show the right names.
 MODE_STABILIZE, MODE_ALT_HOLD, MODE_LAND, MODE_GUIDED_NOGPS = 0, 2, 9, 20
@@ -84,6 +87,22 @@ class FirmwareParams:
                           ("arming.max_tilt_deg", self.arming.max_tilt_deg)):
             if tilt > angle_max:
                 raise ConfigError("", key, f"{tilt} exceeds safety.angle_max_deg ({angle_max})")
+        # The observer is integrated once a tick (explicit Euler): a rate gain k
+        # with k dt >= 1 overshoots every tick and diverges (k1 = 35, kb = 258 at
+        # 100 Hz sent the bias to 1e38 in the fuzz test).
+        dt = 1.0 / self.loop_rate_hz
+        c, s = self.observer.conditioned, self.observer.standard
+        for key, k in (("observer.conditioned.k1", c.k1), ("observer.conditioned.k2", c.k2),
+                       ("observer.conditioned.kb", c.kb), ("observer.standard.k1", s.k1),
+                       ("observer.standard.k2", s.k2), ("observer.standard.ki", s.ki)):
+            if k * dt >= 1.0:
+                raise ConfigError("", key, f"{k:g} is unstable at loop_rate_hz {self.loop_rate_hz}: "
+                                  f"expected < {self.loop_rate_hz}")
+        # The observer takes its heading from the field's horizontal part (and
+        # refuses a field without one): a set that leaves none cannot fly.
+        if math.hypot(self.mag_ref_ned_gauss[0], self.mag_ref_ned_gauss[1]) < MIN_HORIZONTAL_FIELD_G:
+            raise ConfigError("", "mag_ref_ned_gauss", f"horizontal part below {MIN_HORIZONTAL_FIELD_G} G: "
+                              "no heading reference")
         if self.land.touchdown_height_m >= self.land.final_height_m:
             raise ConfigError("", "land.touchdown_height_m", f"{self.land.touchdown_height_m} is not "
                               f"below land.final_height_m ({self.land.final_height_m})")

@@ -54,6 +54,7 @@ RX_QUEUE_LEN = 256               # parsed messages waiting; the oldest dropped b
 RX_BUDGET_PER_TICK = 24          # cost units handled per tick
 RX_COST = {"PARAM_SET": 4}       # a parameter change rebuilds tables and answers; others 1
 FAULT_REPORT_S = 1.0             # one STATUSTEXT a second per fault source, at most
+F32_MAX = 3.4028234663852886e38
 STATUSTEXT_CHUNKS = 4           # a long text: at most 199 characters
 PWM_OVERRIDE_US = (800, 2200)    # an RC override channel outside this (and not 0/65535) is refused
 
@@ -92,6 +93,7 @@ class Endpoint:
             self.intervals[name] = self._ticks(hz)
         self.counters: Counter = Counter()
         self.faults: Counter = Counter()       # message type (or sender) -> handler exceptions
+        self.last_fault = ""
         # (time_boot_ms the sender gave, boot ms when applied) per accepted
         # setpoint; bounded, so a long flight cannot grow it without limit.
         self.setpoint_log: deque = deque(maxlen=100_000)
@@ -155,7 +157,10 @@ class Endpoint:
         while self._rx_msgs and budget > 0:
             msg = self._rx_msgs.popleft()
             kind = msg.get_type()
-            budget -= RX_COST.get(kind, 1)
+            cost = RX_COST.get(kind, 1)
+            budget -= cost
+            self.counters["rx_handled"] += 1
+            self.counters["rx_handled_cost"] += cost
             self._handle(kind, msg)
         if self._params_dirty:     # once a tick, however many PARAM_SETs came
             self._params_dirty = False
@@ -196,6 +201,7 @@ class Endpoint:
         except Exception as exc:  # noqa: BLE001 -- containment is the point
             self.faults[source] += 1
             self.counters["handler_faults"] += 1
+            self.last_fault = f"{source}: {type(exc).__name__}: {exc}"
             self._warn(f"fault:{source}", M.MAV_SEVERITY_CRITICAL,
                        f"{source} fault {type(exc).__name__}: {exc}")
 
@@ -468,12 +474,12 @@ class Endpoint:
     def _msg_attitude(self):
         st = self.fw.status
         r, p, y = to_euler(st.q)
-        w = st.gyro_rad_s - st.bias_rad_s
+        w = [_f32(v) for v in st.gyro_rad_s - st.bias_rad_s]
         return M.MAVLink_attitude_message(self._boot_ms(), r, p, y, w[0], w[1], w[2])
 
     def _msg_attitude_quaternion(self):
         st = self.fw.status
-        q, w = st.q, st.gyro_rad_s - st.bias_rad_s
+        q, w = st.q, [_f32(v) for v in st.gyro_rad_s - st.bias_rad_s]
         return M.MAVLink_attitude_quaternion_message(self._boot_ms(), q[0], q[1], q[2], q[3],
                                                      w[0], w[1], w[2])
 
@@ -524,6 +530,11 @@ def _text(v) -> str:
     if isinstance(v, (bytes, bytearray)):
         v = v.decode("ascii", "replace")
     return v.split("\x00", 1)[0] if isinstance(v, str) else ""
+
+
+def _f32(v: float) -> float:
+    """A value in a float field: within float32 (struct refuses more); NaN stays NaN."""
+    return max(-F32_MAX, min(F32_MAX, float(v))) if math.isfinite(v) else float(v)
 
 
 def _int16(v: float) -> int:

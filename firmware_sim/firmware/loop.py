@@ -33,6 +33,7 @@ from .sticks import Sticks, stabilize_setpoint, sticks_from_rc, throttle_thrust
 # ArduCopter's six flight-mode PWM bands on channel 5.
 _MODE_BANDS_US = (1230, 1360, 1490, 1620, 1749)
 
+MAX_GYRO_BIAS_RAD_S = 0.5   # MEMS gyro offsets are ~0.01-0.1 rad/s; beyond this the estimate is off
 MESSAGES_KEPT = 256      # status texts the firmware keeps for its STATUSTEXT sender
 
 
@@ -412,6 +413,8 @@ class Firmware:
         # Hysteresis (back to OK below 70 % of the limit): an innovation hovering
         # at the limit must not fill the link with alternating texts.
         ok = self._innov_rad <= (limit if st.estimate_ok else 0.7 * limit)
+        # A bias estimate beyond any real gyro's offset is a filter gone wrong.
+        ok = ok and bool(np.all(np.abs(self.state.bias_rad_s) < MAX_GYRO_BIAS_RAD_S))
         if ok != st.estimate_ok:
             self._say("Estimator OK again" if ok else
                       f"Estimator off: compass disagrees by {math.degrees(self._innov_rad):.0f} deg")
