@@ -113,7 +113,10 @@ AUX_CAND_N = 30   # a steady "disturbed" field: candidate norm
 AUX_CAND_DIP = 31
 AUX_CAND_T = 32   # how long the candidate has been steady, s
 AUX_MAG_SEEN = 33  # 1.0 once an undisturbed field has been used
-AUX_LEN = 34
+AUX_INIT_N = 34   # samples averaged so far in the start-up phase (0 once it is over)
+AUX_INIT_T = 35   # its duration so far, s
+AUX_MAG_N = 36    # heading corrections since the restart (start-up gain 1/n)
+AUX_LEN = 37
 
 
 def initial_aux() -> np.ndarray:
@@ -164,6 +167,10 @@ def robust_step(q, bias, aux, gyro, accel, mag, m_ref, v_ref, dt,
         a20 = (1.0 - math.sqrt(2.0) * kk0 + kk0 * kk0) * nrm0
         aux[AUX_S:AUX_S + 3] = (1.0 - b00) * a_i0
         aux[AUX_F:AUX_F + 3] = (b00 - a20) * a_i0
+        aux[AUX_INIT_N] = 1.0           # start-up phase: S holds the running mean
+        aux[AUX_INIT_T] = 0.0
+        aux[AUX_MAG_N] = 0.0
+        aux[AUX_S:AUX_S + 3] = a_i0
         aux[AUX_GLP:AUX_GLP + 3] = gyro
         aux[AUX_ALP:AUX_ALP + 3] = accel
         aux[AUX_REST_T] = 0.0
@@ -203,11 +210,26 @@ def robust_step(q, bias, aux, gyro, accel, mag, m_ref, v_ref, dt,
     a1 = 2.0 * (kk * kk - 1.0) * nrm
     a2 = (1.0 - math.sqrt(2.0) * kk + kk * kk) * nrm
     a_i = rotate(q_i, accel)
-    w1 = aux[AUX_S:AUX_S + 3]
-    w2 = aux[AUX_F:AUX_F + 3]
-    f = b0 * a_i + w1
-    aux[AUX_S:AUX_S + 3] = 2.0 * b0 * a_i - a1 * f + w2
-    aux[AUX_F:AUX_F + 3] = b0 * a_i - a2 * f
+    if aux[AUX_INIT_N] > 0.0:
+        # Start-up (as VQF does): for the first tau_acc the output is the running mean of
+        # the samples since the restart -- a filter primed with one sample would carry that
+        # sample's linear acceleration for seconds -- then the Butterworth starts from it.
+        n_init = aux[AUX_INIT_N] + 1.0
+        f = aux[AUX_S:AUX_S + 3] + (a_i - aux[AUX_S:AUX_S + 3]) / n_init
+        aux[AUX_INIT_N] = n_init
+        aux[AUX_INIT_T] += dt
+        if aux[AUX_INIT_T] >= tau_acc:
+            aux[AUX_INIT_N] = 0.0
+            aux[AUX_S:AUX_S + 3] = (1.0 - b0) * f   # steady state for the input f
+            aux[AUX_F:AUX_F + 3] = (b0 - a2) * f
+        else:
+            aux[AUX_S:AUX_S + 3] = f
+    else:
+        w1 = aux[AUX_S:AUX_S + 3]
+        w2 = aux[AUX_F:AUX_F + 3]
+        f = b0 * a_i + w1
+        aux[AUX_S:AUX_S + 3] = 2.0 * b0 * a_i - a1 * f + w2
+        aux[AUX_F:AUX_F + 3] = b0 * a_i - a2 * f
 
     # --- inclination: rotate the filtered "down" onto e3 (axis horizontal: no heading change)
     theta = np.zeros(3)
@@ -258,7 +280,10 @@ def robust_step(q, bias, aux, gyro, accel, mag, m_ref, v_ref, dt,
             if aux[AUX_MAG_T] >= mag_settle_s:
                 # psi: angle about +e3 (down) from the measured horizontal h to v_I
                 psi = math.atan2(h0 * v_ref[1] - h1 * v_ref[0], h0 * v_ref[0] + h1 * v_ref[1])
-                k_m = 1.0 - math.exp(-dt / tau_mag)
+                # start-up: gain 1/n (the running mean of the first headings) until the
+                # steady gain is larger, so a poor initial heading is gone in seconds
+                aux[AUX_MAG_N] += 1.0
+                k_m = max(1.0 - math.exp(-dt / tau_mag), 1.0 / aux[AUX_MAG_N])
                 th_h = np.array([0.0, 0.0, k_m * psi])
                 delta = normalize(mul(from_rotvec(th_h), delta))
                 theta = theta + th_h
@@ -266,8 +291,14 @@ def robust_step(q, bias, aux, gyro, accel, mag, m_ref, v_ref, dt,
     aux[AUX_MAGDIST] = 1.0 if mag_dist else 0.0
 
     # --- bias in motion: the corrections are what the bias error made necessary
-    if not at_rest and norm(gyro - b) < bias_max_rate:
-        b = b - rotate_inv(q_est, theta) / tau_bias
+    # Not during start-up (its corrections remove the initial error, not a drift), and a
+    # correction faster than the largest admitted bias is clipped: it is not bias evidence.
+    if not at_rest and aux[AUX_INIT_N] == 0.0 and norm(gyro - b) < bias_max_rate:
+        th_b = rotate_inv(q_est, theta)
+        nth = norm(th_b)
+        if nth > bias_clip * dt:
+            th_b = th_b * (bias_clip * dt / nth)
+        b = b - th_b / tau_bias
     nb = norm(b)
     if nb > bias_clip:
         b = b * (bias_clip / nb)
