@@ -47,11 +47,11 @@ M = mavlink
 QUATERNION_NORM_TOLERANCE = 1e-3
 
 # Per-tick receive budget.  A 57600-baud radio delivers ~58 B a tick; TCP can
-# deliver megabytes.  1 KiB of garbage parses in ~0.5 ms, a message in ~12 us.
-RX_BYTES_PER_TICK = 1024
+# deliver megabytes.  512 B (9x the radio) of garbage parse in ~0.25 ms, a message in ~12 us.
+RX_BYTES_PER_TICK = 512
 RX_BYTES_BUFFERED = 64 * 1024    # beyond this the oldest unparsed bytes are dropped
 RX_QUEUE_LEN = 256               # parsed messages waiting; the oldest dropped beyond
-RX_BUDGET_PER_TICK = 24          # cost units handled per tick
+RX_BUDGET_PER_TICK = 16          # cost units handled per tick
 RX_COST = {"PARAM_SET": 4}       # a parameter change rebuilds tables and answers; others 1
 FAULT_REPORT_S = 1.0             # one STATUSTEXT a second per fault source, at most
 F32_MAX = 3.4028234663852886e38
