@@ -385,12 +385,12 @@ def attitude_errors(t, q_est, q_true) -> AttitudeErrors:
 
 def format_errors(err: AttitudeErrors) -> str:
     lines = ["t_s,total_deg,heading_deg,inclination_deg"]
-    for k in range(len(err.t)):
-        if np.isnan(err.total_deg[k]):
-            lines.append(f"{err.t[k]!r},,,")
+    cols = np.column_stack([err.t, err.total_deg, err.heading_deg, err.inclination_deg]).tolist()
+    for t, total, head, incl in cols:  # plain floats: repr is the shortest round trip
+        if math.isnan(total):
+            lines.append(f"{t!r},,,")
         else:
-            lines.append(f"{err.t[k]!r},{err.total_deg[k]!r},{err.heading_deg[k]!r},"
-                         f"{err.inclination_deg[k]!r}")
+            lines.append(f"{t!r},{total!r},{head!r},{incl!r}")
     return "\n".join(lines) + "\n"
 
 

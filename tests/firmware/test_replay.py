@@ -336,3 +336,140 @@ def test_auto_mag_ref_needs_a_heading(tmp_path, capsys):
     assert call(["--csv", src, "--mag-ref", "auto", "--out", tmp_path / "o.csv"]) == 2
     assert "parallel to gravity" in capsys.readouterr().err
     assert not (tmp_path / "o.csv").exists()
+
+
+# ----------------------------------------------------------------------------- truth in, errors out
+
+def write_csv_with_truth(path, t, gyro, accel, mag, truth_q, blank=()):
+    header = HEADER + ",qw,qx,qy,qz"
+    lines = [header]
+    for k, row in enumerate(np.column_stack([t, gyro, accel, mag, truth_q]).tolist()):
+        fields = [repr(v) for v in row]
+        if k in blank:
+            fields[-4:] = [""] * 4
+        lines.append(",".join(fields))
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def test_attitude_errors_against_scipy():
+    """Estimate = Rz(off) * Rh(e(t)) * truth with a known horizontal-axis error and a
+    known heading wobble: the split gives back the tilt angle, the wobble and the offset."""
+    rng = np.random.default_rng(21)
+    n = 500
+    truth = Rotation.from_euler("ZYX", rng.uniform(-60, 60, (n, 3)), degrees=True)
+    tilt = np.radians(rng.uniform(0, 5, n))
+    axis_az = rng.uniform(0, 2 * np.pi, n)
+    horiz = Rotation.from_rotvec(tilt[:, None] * np.stack([np.cos(axis_az), np.sin(axis_az), 0 * tilt], 1))
+    wobble = np.radians(3.0 * np.sin(np.linspace(0, 6 * np.pi, n)))
+    off = np.radians(-137.0)
+    est = Rotation.from_euler("z", (off + wobble)[:, None]) * horiz * truth
+    err = rp.attitude_errors(np.arange(n) * 0.01, est.as_quat(scalar_first=True), truth.as_quat(scalar_first=True))
+    np.testing.assert_allclose(err.inclination_deg, np.degrees(tilt), atol=1e-9)
+    assert abs(err.heading_offset_deg - (-137.0)) < 0.05  # the wobble's circular mean is ~0
+    np.testing.assert_allclose(err.heading_deg, np.degrees(wobble) - (err.heading_offset_deg + 137.0), atol=1e-9)
+    corrected = Rotation.from_euler("z", -np.radians(err.heading_offset_deg)) * est * truth.inv()
+    np.testing.assert_allclose(err.total_deg, np.degrees(corrected.magnitude()), atol=1e-9)
+
+
+def test_replay_with_truth_reports_rmse_errors_and_plot(tmp_path, capsys):
+    t, truth, gyro, accel, mag = make_log(seconds=12.0, seed=22)
+    # the truth in a frame turned 40 deg about the vertical (a mocap room): the offset is removed
+    room = Rotation.from_euler("z", 40, degrees=True)
+    src = tmp_path / "imu.csv"
+    write_csv_with_truth(src, t, gyro, accel, mag, (room * truth).as_quat(scalar_first=True), blank={5, 6})
+    out, errs, png = tmp_path / "att.csv", tmp_path / "err.csv", tmp_path / "err.png"
+    assert call(["--csv", src, "--out", out, "--errors", errs, "--plot", png, "--observer", "robust"]) == 0
+    said = capsys.readouterr().out
+    import re
+    offset = float(re.search(r"heading offset (-?[0-9.]+) deg removed", said).group(1))
+    assert abs(offset - (-40.0)) < 1.5
+    rows = np.genfromtxt(errs, delimiter=",", skip_header=1)
+    assert np.isnan(rows[5:7, 1:]).all() and not np.isnan(rows[7:, 1:]).any()
+    assert np.nanmax(rows[len(rows) // 2:, 3]) < 1.0      # inclination
+    assert np.nanmax(rows[len(rows) // 2:, 1]) < 3.0      # total, the 40 deg offset removed
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_table_over_trials(tmp_path, capsys):
+    paths = []
+    for seed in (23, 24):
+        t, truth, gyro, accel, mag = make_log(seconds=8.0, seed=seed)
+        p = tmp_path / f"trial{seed}.csv"
+        write_csv_with_truth(p, t, gyro, accel, mag, truth.as_quat(scalar_first=True))
+        paths += ["--csv", p]
+    table = tmp_path / "table.md"
+    assert call(["--bench", "all", *paths, "--out", table, "--plot-dir", tmp_path]) == 0
+    text = table.read_text()
+    assert text == capsys.readouterr().out.rstrip("\n") + "\n"
+    assert "| trial23 |" in text and "| trial24 |" in text and "**mean of 2**" in text
+    assert "| conditioned | standard | robust | vqf |" in text
+    assert (tmp_path / "trial23.png").exists()
+
+
+@pytest.mark.parametrize("kind", ["robust", "vqf"])
+def test_new_observers_through_replay_match_truth(tmp_path, kind):
+    t, truth, gyro, accel, mag = make_log(seed=25)
+    src, out = tmp_path / "imu.csv", tmp_path / "att.csv"
+    write_csv(src, t, gyro, accel, mag)
+    assert call(["--csv", src, "--out", out, "--observer", kind]) == 0
+    check_against_truth(out, t, truth, tilt_deg=1.5, heading_deg=4.0)
+
+
+def test_gzip_input(tmp_path):
+    import gzip
+    t, truth, gyro, accel, mag = make_log(seconds=3.0, seed=26)
+    plain = tmp_path / "a.csv"
+    write_csv(plain, t, gyro, accel, mag)
+    packed = tmp_path / "a.csv.gz"
+    packed.write_bytes(gzip.compress(plain.read_bytes()))
+    assert call(["--csv", plain, "--out", tmp_path / "o1.csv"]) == 0
+    assert call(["--csv", packed, "--out", tmp_path / "o2.csv"]) == 0
+    assert (tmp_path / "o1.csv").read_bytes() == (tmp_path / "o2.csv").read_bytes()
+    (tmp_path / "bad.csv.gz").write_bytes(b"not gzip at all")
+    assert call(["--csv", tmp_path / "bad.csv.gz", "--out", tmp_path / "o3.csv"]) == 2
+
+
+def _truth_lines(edit_line, fn):
+    t, truth, gyro, accel, mag = make_log(seconds=0.1, seed=27)
+    q = truth.as_quat(scalar_first=True)
+    lines = [HEADER + ",qw,qx,qy,qz"] + [",".join(repr(v) for v in row)
+                                         for row in np.column_stack([t, gyro, accel, mag, q]).tolist()]
+    lines[edit_line - 1] = fn(lines[edit_line - 1])
+    return "\n".join(lines) + "\n"
+
+
+def _truth_field(col, value):
+    i = (HEADER + ",qw,qx,qy,qz").split(",").index(col)
+    return lambda ln: ",".join(value if j == i else f for j, f in enumerate(ln.split(",")))
+
+
+BAD_TRUTH = {
+    "partial truth header": (lambda: _truth_lines(1, lambda ln: ln.replace(",qz", ",zz")), 1, "qz"),
+    "one truth field empty": (lambda: _truth_lines(7, _truth_field("qx", "")), 7, "empty while"),
+    "truth not a number": (lambda: _truth_lines(4, _truth_field("qw", "one")), 4, "not a number"),
+    "truth nan": (lambda: _truth_lines(9, _truth_field("qy", "nan")), 9, "finite"),
+    "truth not unit": (lambda: _truth_lines(11, _truth_field("qw", "3.0")), 11, "norm"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_TRUTH))
+def test_bad_truth_names_the_line(tmp_path, capsys, case):
+    make, line, phrase = BAD_TRUTH[case]
+    src, out = tmp_path / "imu.csv", tmp_path / "att.csv"
+    src.write_text(make())
+    assert call(["--csv", src, "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert f"line {line}:" in err and phrase in err
+    assert not out.exists()
+
+
+def test_bench_needs_truth_and_known_kinds(tmp_path, capsys):
+    t, truth, gyro, accel, mag = make_log(seconds=2.0, seed=28)
+    src = tmp_path / "imu.csv"
+    write_csv(src, t, gyro, accel, mag)
+    assert call(["--bench", "robust", "--csv", src]) == 2
+    assert "needs the truth" in capsys.readouterr().err
+    assert call(["--bench", "robust,kalman", "--csv", src]) == 2
+    assert "kalman" in capsys.readouterr().err
+    assert call(["--csv", src, "--csv", src, "--out", tmp_path / "o.csv"]) == 2
+    assert "only --bench" in capsys.readouterr().err
