@@ -38,8 +38,10 @@ from pathlib import Path
 from flightmath.params import ConfigError, _convert, from_dict, to_dict
 
 from .config import FirmwareParams
+from .observer import KINDS
 
-_KINDS = ("conditioned", "standard")
+# OBS_TYPE: the observer kind as its index in the schema's own list (0 conditioned, ...).
+_KINDS = KINDS
 
 # name -> (path in FirmwareParams, index into a tuple or None)
 TABLE: dict[str, tuple[str, int | None]] = {}
@@ -160,8 +162,9 @@ def _typed(name: str, value) -> object:
         raise ConfigError("<param>", name, f"expected a finite number, got {value!r}")
     path, index, elem, meta = _FIELDS[name]
     if elem is str:
-        if value not in (0.0, 1.0):
-            raise ConfigError("<param>", name, "expected 0 (conditioned) or 1 (standard)")
+        if not (value == int(value) and 0 <= value < len(_KINDS)):
+            raise ConfigError("<param>", name, "expected " + ", ".join(
+                f"{i} ({k})" for i, k in enumerate(_KINDS)))
         return _KINDS[int(value)]
     if elem is int:
         if value != int(value):

@@ -352,3 +352,15 @@ def test_a_param_set_that_breaks_the_set_is_refused_with_the_reason(name, value,
     echo = [v for v in h.of_type("PARAM_VALUE") if v.param_id == name.decode()][-1]
     assert echo.param_value == pytest.approx(before)
     assert any(name.decode() in t and rule in t for t in texts(h))
+
+
+def test_every_observer_kind_round_trips_through_obs_type():
+    """OBS_TYPE follows the schema's list of kinds (a new kind must not make
+    PARAM_VALUE or the EEPROM fail for the vehicle flying it)."""
+    from firmware_sim.firmware.observer import KINDS
+    h = Harness()
+    for i, kind in enumerate(KINDS):
+        params = param_table.with_value(h.store.params, "OBS_TYPE", float(i))
+        assert params.observer.kind == kind and param_table.get(params, "OBS_TYPE") == i
+    with pytest.raises(param_table.ConfigError, match="expected 0 \\(conditioned\\)"):
+        param_table.with_value(h.store.params, "OBS_TYPE", float(len(KINDS)))
