@@ -19,7 +19,7 @@ from flightmath.params import spec
 from flightmath.quaternion import identity
 
 from .observer_conditioned import conditioned_step, horizontal_reference
-from .observer_robust import AUX_LEN, initial_aux, robust_step
+from .observer_robust import AUX_LEN, P_LEN, initial_aux, robust_step
 from .observer_standard import standard_step
 
 KINDS = ("conditioned", "standard", "robust", "vqf")
@@ -88,6 +88,15 @@ class ObserverState:
     bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     aux: np.ndarray = field(default_factory=initial_aux)  # robust filter's internals
 
+    @classmethod
+    def _make(cls, q, bias_rad_s, aux):
+        """What ``step`` returns, built without the frozen dataclass's ``__init__``:
+        that costs ~1.4 us (one ``object.__setattr__`` per field), a quarter of the
+        firmware's per-update budget; the fields, equality and immutability are the same."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(q=q, bias_rad_s=bias_rad_s, aux=aux)
+        return obj
+
 
 # VQF's earth frame is ENU (x east, y north, z up); ours is NED.
 _Q_NED_ENU = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
@@ -112,10 +121,11 @@ class Observer:
         self._cg = (c.k1, c.k2, c.k3, c.k4, c.kb, c.delta)
         self._sg = (s.k1, s.k2, s.ki)
         r = params.robust
-        self._rg = (r.tau_acc, r.tau_mag, r.tau_bias, r.bias_clip, r.rest_gyro_th, r.rest_acc_th,
-                    r.rest_min_s, r.tau_rest, r.tau_rest_lp, r.mag_norm_tol, r.mag_dip_tol,
-                    r.mag_settle_s, r.mag_ref_tau, r.mag_new_s, r.mag_new_min_gyro,
-                    r.bias_max_rate)
+        self._rp = np.array([r.tau_acc, r.tau_mag, r.tau_bias, r.bias_clip, r.rest_gyro_th,
+                             r.rest_acc_th, r.rest_min_s, r.tau_rest, r.tau_rest_lp, r.mag_norm_tol,
+                             r.mag_dip_tol, r.mag_settle_s, r.mag_ref_tau, r.mag_new_s,
+                             r.mag_new_min_gyro, r.bias_max_rate, *m, *self._v_ref], dtype=float)
+        assert self._rp.shape == (P_LEN,)
         # VQF aligns the heading with the field's horizontal part (magnetic north); the
         # other observers align it with v_I, i.e. they include the declination.
         decl = math.atan2(m[1], m[0])
@@ -134,14 +144,13 @@ class Observer:
             aux = state.aux
             if aux.shape != (AUX_LEN,):
                 aux = initial_aux()
-            q, b, aux = robust_step(state.q, state.bias_rad_s, aux, g, a, m, self._m_ref,
-                                    self._v_ref, dt, *self._rg)
-            return ObserverState(q, b, aux)
+            q, b, aux = robust_step(state.q, state.bias_rad_s, aux, g, a, m, dt, self._rp)
+            return ObserverState._make(q, b, aux)
         elif kind == "vqf":
             return self._vqf_step(state, g, a, m, dt)
         else:
             q, b = standard_step(state.q, state.bias_rad_s, g, a, m, self._m_unit, dt, *self._sg)
-        return ObserverState(q, b, state.aux)
+        return ObserverState._make(q, b, state.aux)
 
     def _vqf_step(self, state, g, a, m, dt):
         """The reference filter.  Its sample time is fixed at the first step (VQF's
@@ -158,4 +167,4 @@ class Observer:
         f.update(np.ascontiguousarray(g), np.ascontiguousarray(a), np.ascontiguousarray(m))
         q = mul(self._q_decl, mul(_Q_NED_ENU, f.getQuat9D()))
         self._vqf_last_q = q
-        return ObserverState(q, np.asarray(f.getBiasEstimate()[0], dtype=float), state.aux)
+        return ObserverState._make(q, np.asarray(f.getBiasEstimate()[0], dtype=float), state.aux)

@@ -90,10 +90,6 @@ import math
 import numpy as np
 
 from flightmath._jit import njit
-from flightmath.quaternion import from_rotvec, integrate, mul, normalize, rotate, rotate_inv
-from flightmath.vectors import cross, dot, norm
-
-_E3 = np.array([0.0, 0.0, 1.0])
 
 # aux layout
 AUX_QI = 0        # 4: body -> I (gyro strapdown)
@@ -126,184 +122,250 @@ def initial_aux() -> np.ndarray:
     return aux
 
 
+# Small-vector helpers on tuples of floats: compiled and inlined by LLVM, they keep the
+# numbers in registers, so the update allocates only its three outputs (the firmware
+# pays every allocation at 100 Hz).
+
 @njit(cache=True)
-def _angle_axis_to(u, target):
-    """Rotation vector of the smallest rotation taking unit ``u`` onto unit ``target``."""
-    c = cross(u, target)
-    s = norm(c)
-    cosang = dot(u, target)
-    if s < 1e-12:
-        if cosang > 0.0:
-            return np.zeros(3)
-        # antiparallel: any horizontal axis will do; take one orthogonal to u
-        axis = cross(u, np.array([1.0, 0.0, 0.0]))
-        if norm(axis) < 1e-6:
-            axis = cross(u, np.array([0.0, 1.0, 0.0]))
-        return axis / norm(axis) * math.pi
-    return c / s * math.atan2(s, cosang)
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
 
 
 @njit(cache=True)
-def robust_step(q, bias, aux, gyro, accel, mag, m_ref, v_ref, dt,
-                tau_acc, tau_mag, tau_bias, bias_clip,
-                rest_gyro_th, rest_acc_th, rest_min_s, tau_rest, tau_rest_lp,
-                mag_norm_tol, mag_dip_tol, mag_settle_s, mag_ref_tau, mag_new_s, mag_new_min_gyro, bias_max_rate):
-    """One update; returns ``(q, bias, aux)`` (new arrays, inputs untouched)."""
-    aux = aux.copy()
-    b = bias.copy()
+def _qnorm(q0, q1, q2, q3):
+    n = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    return q0 * n, q1 * n, q2 * n, q3 * n
+
+
+@njit(cache=True)
+def _rot(q0, q1, q2, q3, x, y, z):
+    """``R(q) v`` (body -> frame)."""
+    return ((1 - 2 * (q2 * q2 + q3 * q3)) * x + 2 * (q1 * q2 - q0 * q3) * y + 2 * (q1 * q3 + q0 * q2) * z,
+            2 * (q1 * q2 + q0 * q3) * x + (1 - 2 * (q1 * q1 + q3 * q3)) * y + 2 * (q2 * q3 - q0 * q1) * z,
+            2 * (q1 * q3 - q0 * q2) * x + 2 * (q2 * q3 + q0 * q1) * y + (1 - 2 * (q1 * q1 + q2 * q2)) * z)
+
+
+@njit(cache=True)
+def _exp(x, y, z):
+    """``exp(r)`` as a quaternion, exact for any angle (Taylor near zero)."""
+    ang = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - ang * ang / 48.0 if ang < 1e-6 else math.sin(0.5 * ang) / ang
+    return math.cos(0.5 * ang), k * x, k * y, k * z
+
+
+@njit(cache=True)
+def _tilt_to_down(ux, uy, uz):
+    """Rotation vector of the smallest rotation taking unit ``u`` onto ``e3``: axis
+    ``u x e3 = (uy, -ux, 0)`` (horizontal), angle ``atan2(|u x e3|, u . e3)``."""
+    sx, sy = uy, -ux
+    sn = math.sqrt(sx * sx + sy * sy)
+    if sn < 1e-12:
+        if uz > 0.0:
+            return 0.0, 0.0, 0.0
+        return math.pi, 0.0, 0.0  # upside down: any horizontal axis
+    k = math.atan2(sn, uz) / sn
+    return k * sx, k * sy, 0.0
+
+
+@njit(cache=True)
+def _n3(x, y, z):
+    return math.sqrt(x * x + y * y + z * z)
+
+
+# p (gains), one float array so the compiled call unboxes one argument, not twenty:
+P_TAU_ACC, P_TAU_MAG, P_TAU_BIAS, P_BIAS_CLIP, P_REST_GYRO_TH, P_REST_ACC_TH, P_REST_MIN_S, \
+    P_TAU_REST, P_TAU_REST_LP, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_MAG_SETTLE_S, P_MAG_REF_TAU, \
+    P_MAG_NEW_S, P_MAG_NEW_MIN_GYRO, P_BIAS_MAX_RATE = range(16)
+P_M_REF = 16   # 3: m_I
+P_V_REF = 19   # 3: v_I
+P_LEN = 22
+
+
+@njit(cache=True)
+def robust_step(q, bias, aux, gyro, accel, mag, dt, p):
+    """One update; returns ``(q, bias, aux)`` (new arrays, inputs untouched).  ``p``: P_*."""
+    tau_acc, tau_mag, tau_bias, bias_clip = p[P_TAU_ACC], p[P_TAU_MAG], p[P_TAU_BIAS], p[P_BIAS_CLIP]
+    mag_norm_tol, mag_dip_tol = p[P_MAG_NORM_TOL], p[P_MAG_DIP_TOL]
+    gx, gy, gz = gyro[0], gyro[1], gyro[2]
+    ax, ay, az = accel[0], accel[1], accel[2]
+    mx, my, mz = mag[0], mag[1], mag[2]
+    bx, by, bz = bias[0], bias[1], bias[2]
+    o = aux.copy()
+    sq2 = math.sqrt(2.0)
+
     restart = False
     for i in range(4):
-        if not (aux[AUX_QOUT + i] == q[i]):  # NaN (fresh aux) or a q set from outside
+        if not (o[AUX_QOUT + i] == q[i]):  # NaN (fresh aux) or a q set from outside
             restart = True
     if restart:
-        aux[AUX_QI:AUX_QI + 4] = q
-        aux[AUX_DELTA:AUX_DELTA + 4] = np.array([1.0, 0.0, 0.0, 0.0])
-        # Butterworth states at steady state for the input a_i0 (DC gain 1):
-        # w1 = (1 - b0) x, w2 = (b2 - a2) x; with b2 = b0 these need this dt's coefficients.
-        a_i0 = rotate(q, accel)
-        kk0 = math.tan(math.sqrt(2.0) / (2.0 * tau_acc) * dt)
-        nrm0 = 1.0 / (1.0 + math.sqrt(2.0) * kk0 + kk0 * kk0)
-        b00 = kk0 * kk0 * nrm0
-        a20 = (1.0 - math.sqrt(2.0) * kk0 + kk0 * kk0) * nrm0
-        aux[AUX_S:AUX_S + 3] = (1.0 - b00) * a_i0
-        aux[AUX_F:AUX_F + 3] = (b00 - a20) * a_i0
-        aux[AUX_INIT_N] = 1.0           # start-up phase: S holds the running mean
-        aux[AUX_INIT_T] = 0.0
-        aux[AUX_MAG_N] = 0.0
-        aux[AUX_S:AUX_S + 3] = a_i0
-        aux[AUX_GLP:AUX_GLP + 3] = gyro
-        aux[AUX_ALP:AUX_ALP + 3] = accel
-        aux[AUX_REST_T] = 0.0
-        aux[AUX_MAG_T] = mag_settle_s  # trust the reference from the start
-        ref_norm0 = norm(m_ref)
-        aux[AUX_REF_N] = ref_norm0
-        aux[AUX_REF_DIP] = math.asin(min(1.0, max(-1.0, m_ref[2] / ref_norm0)))
-        aux[AUX_CAND_T] = 0.0
-        aux[AUX_MAG_SEEN] = 0.0
-    q_i = aux[AUX_QI:AUX_QI + 4].copy()
-    delta = aux[AUX_DELTA:AUX_DELTA + 4].copy()
+        for i in range(4):
+            o[AUX_QI + i] = q[i]
+            o[AUX_DELTA + i] = 0.0
+        o[AUX_DELTA] = 1.0
+        a0x, a0y, a0z = _rot(q[0], q[1], q[2], q[3], ax, ay, az)
+        o[AUX_S], o[AUX_S + 1], o[AUX_S + 2] = a0x, a0y, a0z  # start-up: S holds the running mean
+        o[AUX_GLP], o[AUX_GLP + 1], o[AUX_GLP + 2] = gx, gy, gz
+        o[AUX_ALP], o[AUX_ALP + 1], o[AUX_ALP + 2] = ax, ay, az
+        o[AUX_REST_T] = 0.0
+        o[AUX_MAG_T] = p[P_MAG_SETTLE_S]  # trust the reference from the start
+        mr0, mr1, mr2 = p[P_M_REF], p[P_M_REF + 1], p[P_M_REF + 2]
+        rn = _n3(mr0, mr1, mr2)
+        o[AUX_REF_N] = rn
+        o[AUX_REF_DIP] = math.asin(min(1.0, max(-1.0, mr2 / rn)))
+        o[AUX_CAND_T] = 0.0
+        o[AUX_MAG_SEEN] = 0.0
+        o[AUX_INIT_N] = 1.0
+        o[AUX_INIT_T] = 0.0
+        o[AUX_MAG_N] = 0.0
 
     # --- rest detection (before the bias is used, so a rest sample corrects at once)
-    a_lp = 1.0 - math.exp(-dt / tau_rest_lp)
-    glp = aux[AUX_GLP:AUX_GLP + 3] + a_lp * (gyro - aux[AUX_GLP:AUX_GLP + 3])
-    alp = aux[AUX_ALP:AUX_ALP + 3] + a_lp * (accel - aux[AUX_ALP:AUX_ALP + 3])
-    aux[AUX_GLP:AUX_GLP + 3] = glp
-    aux[AUX_ALP:AUX_ALP + 3] = alp
-    still = (norm(gyro - glp) < rest_gyro_th and norm(accel - alp) < rest_acc_th
-             and norm(glp) < bias_clip + rest_gyro_th)
-    aux[AUX_REST_T] = aux[AUX_REST_T] + dt if still else 0.0
-    at_rest = aux[AUX_REST_T] >= rest_min_s
-    aux[AUX_REST] = 1.0 if at_rest else 0.0
+    k_lp = 1.0 - math.exp(-dt / p[P_TAU_REST_LP])
+    glx = o[AUX_GLP] + k_lp * (gx - o[AUX_GLP])
+    gly = o[AUX_GLP + 1] + k_lp * (gy - o[AUX_GLP + 1])
+    glz = o[AUX_GLP + 2] + k_lp * (gz - o[AUX_GLP + 2])
+    alx = o[AUX_ALP] + k_lp * (ax - o[AUX_ALP])
+    aly = o[AUX_ALP + 1] + k_lp * (ay - o[AUX_ALP + 1])
+    alz = o[AUX_ALP + 2] + k_lp * (az - o[AUX_ALP + 2])
+    o[AUX_GLP], o[AUX_GLP + 1], o[AUX_GLP + 2] = glx, gly, glz
+    o[AUX_ALP], o[AUX_ALP + 1], o[AUX_ALP + 2] = alx, aly, alz
+    rest_gyro_th = p[P_REST_GYRO_TH]
+    still = (_n3(gx - glx, gy - gly, gz - glz) < rest_gyro_th
+             and _n3(ax - alx, ay - aly, az - alz) < p[P_REST_ACC_TH]
+             and _n3(glx, gly, glz) < bias_clip + rest_gyro_th)
+    o[AUX_REST_T] = o[AUX_REST_T] + dt if still else 0.0
+    at_rest = o[AUX_REST_T] >= p[P_REST_MIN_S]
+    o[AUX_REST] = 1.0 if at_rest else 0.0
     if at_rest:
-        b = b + (1.0 - math.exp(-dt / tau_rest)) * (glp - b)
+        k_r = 1.0 - math.exp(-dt / p[P_TAU_REST])
+        bx += k_r * (glx - bx)
+        by += k_r * (gly - by)
+        bz += k_r * (glz - bz)
 
     # --- gyro strapdown in I (4.5)-(4.6)
-    q_i = integrate(q_i, gyro - b, dt)
+    e0, e1, e2, e3 = _exp((gx - bx) * dt, (gy - by) * dt, (gz - bz) * dt)
+    i0, i1, i2, i3 = _qnorm(*_qmul(o[AUX_QI], o[AUX_QI + 1], o[AUX_QI + 2], o[AUX_QI + 3], e0, e1, e2, e3))
 
     # --- specific force low-passed in I: 2nd-order Butterworth, f_c = sqrt(2)/(2 pi tau_acc)
     # (VQF's choice: the same mean delay tau_acc as a first-order filter, but -40 dB/decade).
     # Bilinear transform with prewarping, coefficients from this step's dt (irregular dt ok);
     # direct form II transposed, states w1 = aux[S], w2 = aux[F].
-    kk = math.tan(math.pi * (math.sqrt(2.0) / (2.0 * math.pi * tau_acc)) * dt)
-    nrm = 1.0 / (1.0 + math.sqrt(2.0) * kk + kk * kk)
-    b0 = kk * kk * nrm
-    a1 = 2.0 * (kk * kk - 1.0) * nrm
-    a2 = (1.0 - math.sqrt(2.0) * kk + kk * kk) * nrm
-    a_i = rotate(q_i, accel)
-    if aux[AUX_INIT_N] > 0.0:
+    kk = math.tan(sq2 / (2.0 * tau_acc) * dt)
+    nrm = 1.0 / (1.0 + sq2 * kk + kk * kk)
+    c_b0 = kk * kk * nrm
+    c_a1 = 2.0 * (kk * kk - 1.0) * nrm
+    c_a2 = (1.0 - sq2 * kk + kk * kk) * nrm
+    aix, aiy, aiz = _rot(i0, i1, i2, i3, ax, ay, az)
+    if o[AUX_INIT_N] > 0.0:
         # Start-up (as VQF does): for the first tau_acc the output is the running mean of
         # the samples since the restart -- a filter primed with one sample would carry that
         # sample's linear acceleration for seconds -- then the Butterworth starts from it.
-        n_init = aux[AUX_INIT_N] + 1.0
-        f = aux[AUX_S:AUX_S + 3] + (a_i - aux[AUX_S:AUX_S + 3]) / n_init
-        aux[AUX_INIT_N] = n_init
-        aux[AUX_INIT_T] += dt
-        if aux[AUX_INIT_T] >= tau_acc:
-            aux[AUX_INIT_N] = 0.0
-            aux[AUX_S:AUX_S + 3] = (1.0 - b0) * f   # steady state for the input f
-            aux[AUX_F:AUX_F + 3] = (b0 - a2) * f
+        n_init = o[AUX_INIT_N] + 1.0
+        fx = o[AUX_S] + (aix - o[AUX_S]) / n_init
+        fy = o[AUX_S + 1] + (aiy - o[AUX_S + 1]) / n_init
+        fz = o[AUX_S + 2] + (aiz - o[AUX_S + 2]) / n_init
+        o[AUX_INIT_N] = n_init
+        o[AUX_INIT_T] += dt
+        if o[AUX_INIT_T] >= tau_acc:
+            o[AUX_INIT_N] = 0.0
+            # steady state for the input f: w1 = (1 - b0) f, w2 = (b2 - a2) f, b2 = b0
+            o[AUX_S], o[AUX_S + 1], o[AUX_S + 2] = (1.0 - c_b0) * fx, (1.0 - c_b0) * fy, (1.0 - c_b0) * fz
+            o[AUX_F], o[AUX_F + 1], o[AUX_F + 2] = (c_b0 - c_a2) * fx, (c_b0 - c_a2) * fy, (c_b0 - c_a2) * fz
         else:
-            aux[AUX_S:AUX_S + 3] = f
+            o[AUX_S], o[AUX_S + 1], o[AUX_S + 2] = fx, fy, fz
     else:
-        w1 = aux[AUX_S:AUX_S + 3]
-        w2 = aux[AUX_F:AUX_F + 3]
-        f = b0 * a_i + w1
-        aux[AUX_S:AUX_S + 3] = 2.0 * b0 * a_i - a1 * f + w2
-        aux[AUX_F:AUX_F + 3] = b0 * a_i - a2 * f
+        fx = c_b0 * aix + o[AUX_S]
+        fy = c_b0 * aiy + o[AUX_S + 1]
+        fz = c_b0 * aiz + o[AUX_S + 2]
+        o[AUX_S] = 2.0 * c_b0 * aix - c_a1 * fx + o[AUX_F]
+        o[AUX_S + 1] = 2.0 * c_b0 * aiy - c_a1 * fy + o[AUX_F + 1]
+        o[AUX_S + 2] = 2.0 * c_b0 * aiz - c_a1 * fz + o[AUX_F + 2]
+        o[AUX_F] = c_b0 * aix - c_a2 * fx
+        o[AUX_F + 1] = c_b0 * aiy - c_a2 * fy
+        o[AUX_F + 2] = c_b0 * aiz - c_a2 * fz
 
     # --- inclination: rotate the filtered "down" onto e3 (axis horizontal: no heading change)
-    theta = np.zeros(3)
-    f_n = rotate(delta, f)
-    fn = norm(f_n)
+    d0, d1, d2, d3 = o[AUX_DELTA], o[AUX_DELTA + 1], o[AUX_DELTA + 2], o[AUX_DELTA + 3]
+    thx, thy, thz = 0.0, 0.0, 0.0
+    fnx, fny, fnz = _rot(d0, d1, d2, d3, fx, fy, fz)
+    fn = _n3(fnx, fny, fnz)
     if fn > 1e-6:
-        th_inc = _angle_axis_to(-f_n / fn, _E3)
-        delta = normalize(mul(from_rotvec(th_inc), delta))
-        theta = theta + th_inc
+        thx, thy, thz = _tilt_to_down(-fnx / fn, -fny / fn, -fnz / fn)
+        d0, d1, d2, d3 = _qnorm(*_qmul(*_exp(thx, thy, thz), d0, d1, d2, d3))
 
     # --- heading from the field's horizontal part, about e3 only (conditioning)
-    q_est = normalize(mul(delta, q_i))
-    m_norm = norm(mag)
+    q0, q1, q2, q3 = _qnorm(*_qmul(d0, d1, d2, d3, i0, i1, i2, i3))
+    m_norm = _n3(mx, my, mz)
     mag_dist = True
     if m_norm > 1e-9:
-        m_n = rotate(q_est, mag)
-        dip = math.asin(min(1.0, max(-1.0, m_n[2] / m_norm)))
-        ref_norm, dip_ref = aux[AUX_REF_N], aux[AUX_REF_DIP]
+        mnx, mny, mnz = _rot(q0, q1, q2, q3, mx, my, mz)
+        dip = math.asin(min(1.0, max(-1.0, mnz / m_norm)))
+        ref_norm, dip_ref = o[AUX_REF_N], o[AUX_REF_DIP]
         mag_dist = (abs(m_norm / ref_norm - 1.0) > mag_norm_tol) or (abs(dip - dip_ref) > mag_dip_tol)
         if mag_dist:
             # a steady new field? (candidate tracked with the same tolerances)
-            cn, cd = aux[AUX_CAND_N], aux[AUX_CAND_DIP]
-            if aux[AUX_CAND_T] > 0.0 and abs(m_norm / cn - 1.0) <= mag_norm_tol \
+            cn, cd = o[AUX_CAND_N], o[AUX_CAND_DIP]
+            if o[AUX_CAND_T] > 0.0 and abs(m_norm / cn - 1.0) <= mag_norm_tol \
                     and abs(dip - cd) <= mag_dip_tol:
-                if norm(gyro - b) > mag_new_min_gyro:
-                    aux[AUX_CAND_T] += dt
+                if _n3(gx - bx, gy - by, gz - bz) > p[P_MAG_NEW_MIN_GYRO]:
+                    o[AUX_CAND_T] += dt
                 k_c = 1.0 - math.exp(-dt / 1.0)
-                aux[AUX_CAND_N] = cn + k_c * (m_norm - cn)
-                aux[AUX_CAND_DIP] = cd + k_c * (dip - cd)
+                o[AUX_CAND_N] = cn + k_c * (m_norm - cn)
+                o[AUX_CAND_DIP] = cd + k_c * (dip - cd)
             else:
-                aux[AUX_CAND_N], aux[AUX_CAND_DIP], aux[AUX_CAND_T] = m_norm, dip, 1e-9
-            need = mag_new_s if aux[AUX_MAG_SEEN] > 0.5 else 0.25 * mag_new_s
-            if aux[AUX_CAND_T] >= need:
-                aux[AUX_REF_N], aux[AUX_REF_DIP] = aux[AUX_CAND_N], aux[AUX_CAND_DIP]
-                aux[AUX_CAND_T] = 0.0
+                o[AUX_CAND_N], o[AUX_CAND_DIP], o[AUX_CAND_T] = m_norm, dip, 1e-9
+            need = p[P_MAG_NEW_S] if o[AUX_MAG_SEEN] > 0.5 else 0.25 * p[P_MAG_NEW_S]
+            if o[AUX_CAND_T] >= need:
+                o[AUX_REF_N], o[AUX_REF_DIP] = o[AUX_CAND_N], o[AUX_CAND_DIP]
+                o[AUX_CAND_T] = 0.0
                 mag_dist = False
         else:
-            aux[AUX_CAND_T] = 0.0
-            k_r = 1.0 - math.exp(-dt / mag_ref_tau)
-            aux[AUX_REF_N] = ref_norm + k_r * (m_norm - ref_norm)
-            aux[AUX_REF_DIP] = dip_ref + k_r * (dip - dip_ref)
-        h0, h1 = m_n[0], m_n[1]
-        if mag_dist or math.hypot(h0, h1) < 1e-9:
-            aux[AUX_MAG_T] = 0.0
+            o[AUX_CAND_T] = 0.0
+            k_ref = 1.0 - math.exp(-dt / p[P_MAG_REF_TAU])
+            o[AUX_REF_N] = ref_norm + k_ref * (m_norm - ref_norm)
+            o[AUX_REF_DIP] = dip_ref + k_ref * (dip - dip_ref)
+        if mag_dist or math.hypot(mnx, mny) < 1e-9:
+            o[AUX_MAG_T] = 0.0
         else:
-            aux[AUX_MAG_T] += dt
-            aux[AUX_MAG_SEEN] = 1.0
-            if aux[AUX_MAG_T] >= mag_settle_s:
-                # psi: angle about +e3 (down) from the measured horizontal h to v_I
-                psi = math.atan2(h0 * v_ref[1] - h1 * v_ref[0], h0 * v_ref[0] + h1 * v_ref[1])
-                # start-up: gain 1/n (the running mean of the first headings) until the
-                # steady gain is larger, so a poor initial heading is gone in seconds
-                aux[AUX_MAG_N] += 1.0
-                k_m = max(1.0 - math.exp(-dt / tau_mag), 1.0 / aux[AUX_MAG_N])
-                th_h = np.array([0.0, 0.0, k_m * psi])
-                delta = normalize(mul(from_rotvec(th_h), delta))
-                theta = theta + th_h
-                q_est = normalize(mul(delta, q_i))
-    aux[AUX_MAGDIST] = 1.0 if mag_dist else 0.0
+            o[AUX_MAG_T] += dt
+            o[AUX_MAG_SEEN] = 1.0
+            if o[AUX_MAG_T] >= p[P_MAG_SETTLE_S]:
+                # psi: angle about +e3 (down) from the measured horizontal h to v_I.
+                # Start-up: gain 1/n (the running mean of the first headings) until the
+                # steady gain is larger, so a poor initial heading is gone in seconds.
+                vx, vy = p[P_V_REF], p[P_V_REF + 1]
+                psi = math.atan2(mnx * vy - mny * vx, mnx * vx + mny * vy)
+                o[AUX_MAG_N] += 1.0
+                k_m = max(1.0 - math.exp(-dt / tau_mag), 1.0 / o[AUX_MAG_N])
+                d0, d1, d2, d3 = _qnorm(*_qmul(*_exp(0.0, 0.0, k_m * psi), d0, d1, d2, d3))
+                thz += k_m * psi
+                q0, q1, q2, q3 = _qnorm(*_qmul(d0, d1, d2, d3, i0, i1, i2, i3))
+    o[AUX_MAGDIST] = 1.0 if mag_dist else 0.0
 
-    # --- bias in motion: the corrections are what the bias error made necessary
+    # --- bias in motion: the corrections are what the bias error made necessary.
     # Not during start-up (its corrections remove the initial error, not a drift), and a
     # correction faster than the largest admitted bias is clipped: it is not bias evidence.
-    if not at_rest and aux[AUX_INIT_N] == 0.0 and norm(gyro - b) < bias_max_rate:
-        th_b = rotate_inv(q_est, theta)
-        nth = norm(th_b)
+    if not at_rest and o[AUX_INIT_N] == 0.0 and _n3(gx - bx, gy - by, gz - bz) < p[P_BIAS_MAX_RATE]:
+        tbx, tby, tbz = _rot(q0, -q1, -q2, -q3, thx, thy, thz)  # R(q)^T theta
+        nth = _n3(tbx, tby, tbz)
         if nth > bias_clip * dt:
-            th_b = th_b * (bias_clip * dt / nth)
-        b = b - th_b / tau_bias
-    nb = norm(b)
+            sc = bias_clip * dt / nth
+            tbx, tby, tbz = tbx * sc, tby * sc, tbz * sc
+        bx -= tbx / tau_bias
+        by -= tby / tau_bias
+        bz -= tbz / tau_bias
+    nb = _n3(bx, by, bz)
     if nb > bias_clip:
-        b = b * (bias_clip / nb)
+        sc = bias_clip / nb
+        bx, by, bz = bx * sc, by * sc, bz * sc
 
-    aux[AUX_QI:AUX_QI + 4] = q_i
-    aux[AUX_DELTA:AUX_DELTA + 4] = delta
-    aux[AUX_QOUT:AUX_QOUT + 4] = q_est
-    return q_est, b, aux
+    o[AUX_QI], o[AUX_QI + 1], o[AUX_QI + 2], o[AUX_QI + 3] = i0, i1, i2, i3
+    o[AUX_DELTA], o[AUX_DELTA + 1], o[AUX_DELTA + 2], o[AUX_DELTA + 3] = d0, d1, d2, d3
+    o[AUX_QOUT], o[AUX_QOUT + 1], o[AUX_QOUT + 2], o[AUX_QOUT + 3] = q0, q1, q2, q3
+    q_out = np.empty(4)
+    q_out[0], q_out[1], q_out[2], q_out[3] = q0, q1, q2, q3
+    b_out = np.empty(3)
+    b_out[0], b_out[1], b_out[2] = bx, by, bz
+    return q_out, b_out, o
