@@ -145,6 +145,7 @@ class VehicleClient:
         self._state: VehicleState | None = None
         self._heartbeats = 0
         self._statustext = collections.deque(maxlen=256)
+        self._text_chunks: dict[int, list[str]] = {}    # STATUSTEXT id -> chunks so far
         self._ack_serial: dict[int, int] = {}
         self._ack_result: dict[int, int] = {}
         self._params: dict[str, float] = {}
@@ -641,8 +642,27 @@ class VehicleClient:
         return None
 
     def _on_statustext(self, msg, now):
+        """One text per STATUSTEXT, or per MAVLink 2 chunk series (same ``id``,
+        ``chunk_seq`` 0, 1, ...; the chunk shorter than 50 ends it): the vehicle
+        sends a long refusal reason that way."""
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-        self._statustext.append((now, msg.severity, text))
+        text_id, seq = getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0)
+        if not text_id:
+            self._statustext.append((now, msg.severity, text))
+            return None
+        parts = self._text_chunks.pop(text_id, None)
+        if seq == 0:
+            parts = [text]
+        elif parts is not None and len(parts) == seq:
+            parts.append(text)
+        else:                               # a chunk lost: show what arrived, marked
+            parts = (parts or []) + ["...", text]
+        if len(text) < 50:
+            self._statustext.append((now, msg.severity, "".join(parts)))
+        else:
+            while len(self._text_chunks) >= 16:     # senders that never finish
+                self._text_chunks.pop(next(iter(self._text_chunks)))
+            self._text_chunks[text_id] = parts
         return None
 
     def _on_command_ack(self, msg, now):

@@ -278,16 +278,22 @@ def test_the_estimate_is_reported_off_when_the_compass_disagrees():
     Whenever the estimate is off from the truth by > 8 deg for half a second,
     SYS_STATUS says the AHRS is unhealthy within that time, and a STATUSTEXT says why."""
     h = Harness()
+    # The conditioned observer is the one that lies here (its tilt is the
+    # accelerometer's); whatever the configured default, test that one.
+    fw = h.sitl.firmware
+    fw.update_params(param_table.with_value(fw.params, "OBS_TYPE", 0.0))
     h.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYS_STATUS, 10_000)
     _stale_after(h, 30)
-    off_ticks, flagged = 0, False
+    off_ticks, flagged, was_off = 0, False, False
     for _ in range(300):
         h.tick()
         est = math.degrees(math.acos(np.clip(Q.to_matrix(h.sitl.firmware.status.q)[2, 2], -1, 1)))
         off_ticks = off_ticks + 1 if abs(true_tilt_deg(h) - est) > 8.0 else 0
         if off_ticks >= 50:
+            was_off = True
             flagged = flagged or not (h.of_type("SYS_STATUS")[-1].onboard_control_sensors_health
                                       & M.MAV_SYS_STATUS_AHRS)
+    assert was_off, "the scenario no longer makes the estimate lie: the test proves nothing"
     assert flagged
     assert any(t.startswith("Estimator off: compass disagrees") for t in texts(h))
 

@@ -119,3 +119,17 @@ def test_link_lost_flags_the_stale_mode_and_armed_state():
         assert client.vehicle_state.armed      # what it said last: stale, and flagged so
         feed_and_wait(client, transport, heartbeat(vehicle, mode=2, armed=True))
         assert not client.link_lost
+
+
+def test_a_chunked_statustext_is_joined():
+    """The vehicle sends a refusal's whole reason as MAVLink 2 chunks (id, chunk_seq)."""
+    transport = ScriptedTransport()
+    vehicle = make_codec(1, 1)
+    text = "PARAM_SET RC1_MIN: rc.centre_us[0]: expected min_us < centre_us < max_us"
+    chunks = [text[i:i + 50] for i in range(0, len(text), 50)]
+    packets = [vehicle.encode(M.MAVLink_statustext_message(M.MAV_SEVERITY_WARNING, c.encode(), 7, i))
+               for i, c in enumerate(chunks)]
+    with VehicleClient(transport=transport, ticker=False) as client:
+        feed_and_wait(client, transport, *packets,
+                      vehicle.encode(M.MAVLink_statustext_message(M.MAV_SEVERITY_INFO, b"short", 0, 0)))
+        assert [t for _, _, t in client.statustexts()] == [text, "short"]
