@@ -82,6 +82,7 @@ class FlightLoop:
         self.odo_h0 = math.nan
         self._t_frame: float | None = None   # capture time (vehicle) of the frame in hand
         self.telemetry = None       # e.g. groundstation.telemetry.RerunTelemetry
+        self.recorder = None        # e.g. groundstation.record.FlightRecorder: a row a step
         self._frames_published = 0
 
     @property
@@ -280,6 +281,8 @@ class FlightLoop:
             row.update(w=est.w_ned.tolist(), u=u.tolist(), thrust_n=sp.thrust_n,
                        h_ratio=self.odo.h_ratio, sonar_m=h)
         self.log.rows.append(row)
+        if self.recorder is not None:
+            self.recorder.step(self, frame, est, u, sp, row)
         if self.telemetry is not None:
             self._publish(frame, est, u, sp)
         return self.state.phase != ms.Phase.DONE

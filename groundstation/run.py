@@ -101,6 +101,12 @@ def prepare(args) -> Setup:
     _check_numbers(args)
     if args.tlog and not Path(args.tlog).parent.is_dir():
         raise RunError(f"--tlog {args.tlog}: folder {Path(args.tlog).parent} does not exist")
+    if getattr(args, "record", None):
+        from .record import check_folder
+        if args.tlog:
+            raise RunError(f"--tlog and --record: the recording keeps the tlog itself "
+                           f"({Path(args.record) / 'flight.tlog'}); give one of them")
+        check_folder(args.record)
     from .link.transport import parse_connection_string
     parse_connection_string(args.connect)
     return Setup(mission, gains, camera, vehicle, key, rerun)
@@ -160,10 +166,10 @@ class _TlogGuard:
                 f.truncate(self.size)
 
 
-def connect(args, setup: Setup):
+def connect(args, setup: Setup, tlog_path=None):
     from .link.client import VehicleClient
     try:
-        return VehicleClient(args.connect, key=setup.key, tlog_path=args.tlog)
+        return VehicleClient(args.connect, key=setup.key, tlog_path=tlog_path or args.tlog)
     except (OSError, ValueError) as exc:
         raise RunError(f"cannot open {args.connect}: {exc}") from None
 
@@ -390,12 +396,19 @@ def main(args) -> int:
     started = False
     try:
         with contextlib.ExitStack() as stack:
-            client = connect(args, setup)
+            recorder = None
+            if getattr(args, "record", None):
+                from .record import FlightRecorder
+                recorder = FlightRecorder(args.record)
+                stack.callback(recorder.close)      # after the client: its tlog closed first
+            client = connect(args, setup, recorder.tlog_path if recorder is not None else None)
             stack.callback(client.close)
             wait_vehicle(client, args)
             source = open_video(args, setup.camera)
             stack.callback(source.close)
             loop = _flight_loop(client, source, setup)
+            if recorder is not None:
+                recorder.attach(loop, source=str(args.video), connect=str(args.connect))
             if setup.rerun:
                 from .telemetry import RerunTelemetry
                 loop.telemetry = RerunTelemetry(setup.rerun,

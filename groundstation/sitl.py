@@ -256,11 +256,13 @@ def _die_with_parent() -> None:
 def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool = False,
         lockstep: bool = False, video_latency_ms: float = 40.0, compute_ms: float = 10.0,
         gains: FlowGains | None = None, rerun: str | None = None,
-        extra_emulator_args: tuple[str, ...] = ()) -> dict:
+        extra_emulator_args: tuple[str, ...] = (), record: str | Path | None = None) -> dict:
     """Fly the scenario's mission against ``firmware-sim`` in its own process.
 
     ``max_time_s`` bounds the flight: wall-clock seconds from when both
-    processes are ready in real time, simulated seconds in lockstep.  KeyboardInterrupt (Ctrl-C,
+    processes are ready in real time, simulated seconds in lockstep.  ``record``: a folder
+    for :class:`groundstation.record.FlightRecorder` (frames, tlog, table; the truth table
+    at the end).  KeyboardInterrupt (Ctrl-C,
     or SIGTERM as :func:`main` maps it) ends the flight early: the emulator is
     stopped and the summary says ``interrupted``.
     """
@@ -280,15 +282,21 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     interrupted = False
     phases: list[tuple[float, str]] = []
     signatures_ready = None
+    recorder = None
+    if record is not None:
+        from .record import FlightRecorder
+        recorder = FlightRecorder(record)
+    tlog_path = recorder.tlog_path if recorder is not None else None
     try:
         warm_up(camera)                       # while the emulator warms up too
         ports = emulator.wait_ready(say=say)
         signatures_ready = compiled_signatures()
         if lockstep:
             clock = SteppedClock()
-            client = VehicleClient(f"{ports['link-stable']},57600", clock=clock, ticker=False)
+            client = VehicleClient(f"{ports['link-stable']},57600", clock=clock, ticker=False,
+                                   tlog_path=tlog_path)
         else:
-            client = VehicleClient(f"{ports['link-stable']},57600")
+            client = VehicleClient(f"{ports['link-stable']},57600", tlog_path=tlog_path)
         with client:
             if not lockstep:
                 client.wait_heartbeat(timeout_s=10)
@@ -299,6 +307,8 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                 source.attach_lockstep(LockstepPeer(client, clock))
             loop = FlightLoop(client, source, FlowPipeline(camera), vehicle, gains or FlowGains(),
                               mission, lockstep=lockstep)
+            if recorder is not None:
+                recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
             if rerun:
                 from .telemetry import RerunTelemetry
                 loop.telemetry = RerunTelemetry(rerun)
@@ -338,6 +348,9 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
         if emu_summary is not None:
             truth.wait_rows(emu_summary.get("truth_rows", 0), timeout_s=5.0)
         truth.close()
+        if recorder is not None:
+            recorder.close()
+            recorder.write_truth(truth.table())
     emu_summary = emu_summary or {}
     touched = any(p == Phase.TOUCHDOWN.value for _, p in phases)
     table = truth.table()
@@ -358,6 +371,8 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     summary["flow_rows"] = loop.log.rows if loop else []
     summary["truth"] = {k: v.tolist() for k, v in table.items()}
     summary["emulator"] = emu_summary
+    if recorder is not None:
+        summary["recording"] = {"folder": str(recorder.folder), **recorder.counts()}
     if verbose:
         for line in emulator.stderr_tail:
             if line.startswith("firmware-sim:") and "preparing" not in line:
@@ -381,6 +396,9 @@ def main(args) -> int:
             parse_target(args.rerun)          # a bad --rerun fails before anything starts
         gains = load(Path(args.gains), FlowGains) if args.gains else None
         mission = load(scenario / "mission.toml", MissionParams)   # named errors first
+        if getattr(args, "record", None):
+            from .record import check_folder
+            check_folder(args.record)
     except (ValueError, OSError) as exc:
         print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
@@ -392,7 +410,8 @@ def main(args) -> int:
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
-                      lockstep=args.lockstep, rerun=args.rerun, gains=gains)
+                      lockstep=args.lockstep, rerun=args.rerun, gains=gains,
+                      record=getattr(args, "record", None))
     except RuntimeError as exc:                       # the emulator would not start
         print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
@@ -403,7 +422,8 @@ def main(args) -> int:
         got.setdefault("signal", signal.SIGINT)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items()
-                          if k not in ("mission_log", "flow_rows", "truth", "emulator")}))
+                          if k not in ("mission_log", "flow_rows", "truth", "emulator")},
+                         default=str))
     else:
         for k, v in summary.items():
             if k not in ("flow_rows", "truth", "emulator"):
