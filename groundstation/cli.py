@@ -144,8 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--lockstep", action="store_true",
                       help="the emulator steps with the ground station: repeatable, as fast as "
                            "the machine allows")
+    sitl.add_argument("--record", default=None, metavar="DIR",
+                      help="record the flight into a new folder: frames (lossless), tlog, "
+                           "per-frame table (groundstation.record); replay/report read it")
     sitl.set_defaults(func=cmd_sitl)
     _add_run_parser(sub)
+    _add_recording_parsers(sub)
     _add_calibrate_parsers(sub)
     return parser
 
@@ -178,6 +182,9 @@ def _add_run_parser(sub) -> None:
     run.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     run.add_argument("--tlog", default=None, metavar="FILE",
                      help="record every packet (MAVProxy .tlog format)")
+    run.add_argument("--record", default=None, metavar="DIR",
+                     help="record the flight into a new folder: frames (lossless), tlog, "
+                          "per-frame table (groundstation.record); replay/report read it")
     run.add_argument("--capture-latency-ms", type=float, default=0.0, metavar="MS",
                      help="USB capture: exposure to grab delay subtracted from frame times")
     run.add_argument("--max-time", type=float, default=None, metavar="S",
@@ -186,6 +193,15 @@ def _add_run_parser(sub) -> None:
                      help="seconds to wait for a heartbeat (default 5)")
     run.add_argument("--json", action="store_true", help="print one JSON summary line at the end")
     run.set_defaults(func=cmd_run)
+
+
+def _add_recording_parsers(sub) -> None:
+    from . import replay
+    rp = sub.add_parser("replay", help="run the flow pipeline and the laws again on a recording",
+                        description=replay.__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    replay.add_arguments(rp)
+    rp.set_defaults(func=replay.main)
 
 
 def _add_calibrate_parsers(sub) -> None:
