@@ -47,7 +47,8 @@ class StandardGains:
 @dataclass(frozen=True)
 class RobustGains:
     """observer_robust.py; time constants after VQF's defaults (Laidig & Seel 2023, table 1)."""
-    tau_acc: float = spec(3.0, gt=0.0, le=100.0, unit="s", doc="inertial-frame low pass of the specific force")
+    tau_acc: float = spec(3.0, gt=0.0, le=100.0, unit="s",
+                          doc="inertial-frame low pass of the specific force")
     tau_mag: float = spec(9.0, gt=0.0, le=1000.0, unit="s", doc="heading correction")
     tau_bias: float = spec(30.0, gt=0.0, le=10000.0, unit="s", doc="bias from the corrections, in motion")
     bias_clip: float = spec(0.035, gt=0.0, le=1.0, unit="rad/s", doc="|b| bound (2 deg/s)")
@@ -57,7 +58,8 @@ class RobustGains:
     tau_rest: float = spec(1.0, gt=0.0, le=100.0, unit="s", doc="bias time constant at rest")
     tau_rest_lp: float = spec(0.5, gt=0.0, le=10.0, unit="s", doc="rest detector low pass")
     mag_norm_tol: float = spec(0.2, gt=0.0, le=10.0, doc="field disturbed if | |m|/|m_ref| - 1 | exceeds")
-    mag_dip_tol: float = spec(0.1745, gt=0.0, le=3.2, unit="rad", doc="field disturbed if the dip is off by (10 deg)")
+    mag_dip_tol: float = spec(0.1745, gt=0.0, le=3.2, unit="rad",
+                              doc="field disturbed if the dip is off by (10 deg)")
     mag_settle_s: float = spec(0.5, ge=0.0, le=60.0, unit="s", doc="undisturbed this long before trusted")
     mag_ref_tau: float = spec(20.0, gt=0.0, le=10000.0, unit="s", doc="reference norm/dip follow the field")
     mag_new_s: float = spec(20.0, gt=0.0, le=10000.0, unit="s", doc="a steady new field is accepted after")

@@ -78,6 +78,14 @@ turns (``|Omega| > mag_new_min_gyro``, else nothing tells a steady offset from
 a steady field) becomes the new reference: a long-lasting change is the
 environment, not a disturbance.
 
+What it does not fix (measured in SITL, issue 15): hands-off ALT_HOLD still drifts
+metres in 10 s with every observer here (robust ~3 m, conditioned ~4, VQF ~2.5,
+3 seeds).  A steady acceleration is indistinguishable from tilt for any filter
+that takes the mean acceleration as zero, and in closed loop the vehicle's
+drift *is* a steady acceleration produced by the tilt error itself; breaking
+that needs velocity (optical flow, or a drag-model velocity observer), not a
+better low pass.
+
 State: ``q`` and ``b`` in :class:`ObserverState`, the rest in ``aux`` (see
 ``AUX_*`` below).  If the caller hands a ``q`` other than the last one
 returned (a reset, the replay's TRIAD start), the filter restarts from it:
@@ -90,6 +98,9 @@ import math
 import numpy as np
 
 from flightmath._jit import njit
+
+_CAND_TAU_S = 1.0        # the candidate field's norm/dip low pass
+_FIRST_NEW_FRACTION = 0.25  # before any field was accepted, a steady one is taken this much sooner
 
 # aux layout
 AUX_QI = 0        # 4: body -> I (gyro strapdown)
@@ -311,12 +322,12 @@ def robust_step(q, bias, aux, gyro, accel, mag, dt, p):
                     and abs(dip - cd) <= mag_dip_tol:
                 if _n3(gx - bx, gy - by, gz - bz) > p[P_MAG_NEW_MIN_GYRO]:
                     o[AUX_CAND_T] += dt
-                k_c = 1.0 - math.exp(-dt / 1.0)
+                k_c = 1.0 - math.exp(-dt / _CAND_TAU_S)
                 o[AUX_CAND_N] = cn + k_c * (m_norm - cn)
                 o[AUX_CAND_DIP] = cd + k_c * (dip - cd)
             else:
                 o[AUX_CAND_N], o[AUX_CAND_DIP], o[AUX_CAND_T] = m_norm, dip, 1e-9
-            need = p[P_MAG_NEW_S] if o[AUX_MAG_SEEN] > 0.5 else 0.25 * p[P_MAG_NEW_S]
+            need = p[P_MAG_NEW_S] if o[AUX_MAG_SEEN] > 0.5 else _FIRST_NEW_FRACTION * p[P_MAG_NEW_S]
             if o[AUX_CAND_T] >= need:
                 o[AUX_REF_N], o[AUX_REF_DIP] = o[AUX_CAND_N], o[AUX_CAND_DIP]
                 o[AUX_CAND_T] = 0.0

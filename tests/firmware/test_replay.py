@@ -363,10 +363,12 @@ def test_attitude_errors_against_scipy():
     wobble = np.radians(3.0 * np.sin(np.linspace(0, 6 * np.pi, n)))
     off = np.radians(-137.0)
     est = Rotation.from_euler("z", (off + wobble)[:, None]) * horiz * truth
-    err = rp.attitude_errors(np.arange(n) * 0.01, est.as_quat(scalar_first=True), truth.as_quat(scalar_first=True))
+    err = rp.attitude_errors(np.arange(n) * 0.01, est.as_quat(scalar_first=True),
+                             truth.as_quat(scalar_first=True))
     np.testing.assert_allclose(err.inclination_deg, np.degrees(tilt), atol=1e-9)
     assert abs(err.heading_offset_deg - (-137.0)) < 0.05  # the wobble's circular mean is ~0
-    np.testing.assert_allclose(err.heading_deg, np.degrees(wobble) - (err.heading_offset_deg + 137.0), atol=1e-9)
+    np.testing.assert_allclose(err.heading_deg, np.degrees(wobble) - (err.heading_offset_deg + 137.0),
+                               atol=1e-9)
     corrected = Rotation.from_euler("z", -np.radians(err.heading_offset_deg)) * est * truth.inv()
     np.testing.assert_allclose(err.total_deg, np.degrees(corrected.magnitude()), atol=1e-9)
 

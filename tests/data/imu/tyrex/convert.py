@@ -73,6 +73,7 @@ TRIALS = {
     "Guillaume_Nexus5_Dist_AR": "d2",
 }
 RATE_HZ = 100.0
+G_M_S2 = 9.81  # the magnitude the calibration fits |a| to (the authors' choice too)
 FLIP = np.diag([1.0, -1.0, -1.0])                                        # phone -> B
 T_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU -> NED
 HEADER = "t_s,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz"
@@ -103,7 +104,8 @@ def accel_calibration(repo, commit, which):
     """
     from scipy.optimize import least_squares
 
-    acc = np.loadtxt(io.BytesIO(_show(repo, commit, f"datasets/android/calib_acc_Nexus5_{which}/accelerometer.txt")))
+    path = f"datasets/android/calib_acc_Nexus5_{which}/accelerometer.txt"
+    acc = np.loadtxt(io.BytesIO(_show(repo, commit, path)))
     t, a = acc[:, 0], acc[:, 1:4]
     n = np.linalg.norm(a, axis=1)
     w = max(1, int(round(0.2 / np.mean(np.diff(t)))))
@@ -120,7 +122,7 @@ def accel_calibration(repo, commit, which):
             poses.append(a[k + w:j - w].mean(axis=0))
         k = j
     poses = np.array(poses)
-    fit = least_squares(lambda p: np.linalg.norm((poses - p[3:]) * p[:3], axis=1) - 9.81,
+    fit = least_squares(lambda p: np.linalg.norm((poses - p[3:]) * p[:3], axis=1) - G_M_S2,
                         np.r_[1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
     return fit.x[:3], fit.x[3:], len(poses), float(np.sqrt(np.mean(fit.fun ** 2)))
 
@@ -186,7 +188,8 @@ def convert(repo, commit, name, calib):
         fields += [""] * 4 if no_truth[k] else [f"{v:.7f}" for v in row[10:]]
         lines.append(",".join(fields))
     info = dict(calib=calib, acc_scale=scale.round(4).tolist(), acc_bias=bias.round(3).tolist(),
-                poses=n_poses, fit_rms=round(fit_rms, 4), offset_s=offset, refine_s=extra, axis_deg=float(np.degrees(c_rot.magnitude())),
+                poses=n_poses, fit_rms=round(fit_rms, 4), offset_s=offset, refine_s=extra,
+                axis_deg=float(np.degrees(c_rot.magnitude())),
                 rows=len(grid), no_truth=int(no_truth.sum()), bad_frames=int((~good).sum()),
                 rate_rms=float(np.sqrt(best[0])))
     return "\n".join(lines) + "\n", info
