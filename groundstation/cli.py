@@ -202,6 +202,12 @@ def _add_recording_parsers(sub) -> None:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     replay.add_arguments(rp)
     rp.set_defaults(func=replay.main)
+    from . import report
+    rep = sub.add_parser("report", help="a flight review page (HTML + PNG plots) of a recording",
+                         description=report.__doc__,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    report.add_arguments(rep)
+    rep.set_defaults(func=report.main)
 
 
 def _add_calibrate_parsers(sub) -> None:

@@ -333,8 +333,9 @@ def _summarise(rows, rec, wall_s, att_err, sonar_err, cut_at, gains_changed, flo
     flown_only = [r for r in rows if r["flown_u"] is not None and r["replay_u"] is None]
     replay_only = [r for r in rows if r["flown_u"] is None and r["replay_u"] is not None]
     differ = [r for r in both if not r["identical"]]
-    t = [r["t_s"] for r in rows if r["t_s"] is not None]
-    sim_s = (max(t) - min(t)) if len(t) > 1 else 0.0
+    steps = {r["step"] for r in rows}
+    t = [r["t_host_s"] for r in rec.rows if r["step"] in steps and r["t_host_s"] is not None]
+    sim_s = (max(t) - min(t)) if len(t) > 1 else 0.0     # the flight's own clock
 
     def worst(key):
         if not both:
