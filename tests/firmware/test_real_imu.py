@@ -65,12 +65,11 @@ def test_robust_inclination_beats_the_conditioned_observer_on_every_trial(result
         assert r["robust"]["inclination"] < r["conditioned"]["inclination"], trial
 
 
-def test_robust_total_within_1_5_times_vqf_on_the_mean(results):
+def test_robust_total_within_1_5_times_vqf(results):
     mean = {k: np.mean([r[k]["total"] for r in results.values()]) for k in KINDS}
     assert mean["robust"] <= 1.5 * mean["vqf"]
-    # and on every trial within 1.6 x (Swinging is the worst: the heading, see the report)
-    for trial, r in results.items():
-        assert r["robust"]["total"] <= 1.6 * r["vqf"]["total"], trial
+    for trial, r in results.items():  # and on every trial (Swinging is the closest, ~1.4)
+        assert r["robust"]["total"] <= 1.5 * r["vqf"]["total"], trial
 
 
 def test_robust_inclination_mean_close_to_vqf(results):
