@@ -565,7 +565,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with truth in the input: error over time, PNG")
     parser.add_argument("--bench", default=None, metavar="KIND,KIND,...",
                         help="run these observers on every --csv (all with truth) and print a table "
-                             "of RMSE; 'all' for " + ",".join(KINDS))
+                             "of RMSE; 'all' for " + ",".join(KINDS) + ". The field reference is "
+                             "each file's own 'auto' one unless --mag-ref gives numbers")
     parser.add_argument("--plot-dir", default=None, metavar="DIR",
                         help="with --bench: one error-over-time PNG per trial")
     parser.add_argument("--mag-ref", type=parse_mag_ref, default=None, metavar="MX,MY,MZ|auto",
