@@ -220,6 +220,8 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     gains = gains or flown_gains
     flow = flow or flown_flow
     tel_in = RecordedTelemetry(rec)
+    if telemetry is not None and hasattr(telemetry, "configure"):
+        telemetry.configure(gains=gains)
     problems = list(rec.problems) + ([tel_in.problem] if tel_in.problem else [])
     pipeline = FlowPipeline(camera, flow)
     flow_att = _FlowAttitude(tel_in)
@@ -493,7 +495,8 @@ def main(args) -> int:
         if args.rerun:
             from .telemetry import RerunTelemetry, parse_target
             parse_target(args.rerun)
-            tel = RerunTelemetry(args.rerun, application_id="flowland-replay")
+            camera = from_dict(rec_meta["camera"], CameraParams, source="meta.json")
+            tel = RerunTelemetry(args.rerun, application_id="flowland-replay", camera=camera)
         result = replay(args.folder, gains=gains, flow=flow, telemetry=tel)
     except (RecordingError, ValueError, OSError, KeyError) as exc:
         msg = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)

@@ -412,7 +412,9 @@ def main(args) -> int:
             if setup.rerun:
                 from .telemetry import RerunTelemetry
                 loop.telemetry = RerunTelemetry(setup.rerun,
-                                                arm_length_m=setup.vehicle.airframe.arm_length_m)
+                                                arm_length_m=setup.vehicle.airframe.arm_length_m,
+                                                camera=setup.camera)
+                loop.telemetry.attach(loop)        # the tuning panels: gains, integrals, state
                 stack.callback(loop.telemetry.close)
             started = True
             return _run(args, setup, loop, client, source)

@@ -160,8 +160,20 @@ def _publish_truth(tel, row: dict | None) -> None:
     if row is None:
         return
     pos, deck, centre = row["TRUTH_POS"], row["TRUTH_DECK"], row["TRUTH_DCEN"]
+    if hasattr(tel, "truth"):                # the 3-D view: the vehicle and the deck where they are
+        tel.truth(row["t"], pos, centre[:2], deck[0], row.get("ATT"))
     tel.heights(row["t"], true_m=-pos[2] - deck[0])
     tel.positions(row["t"], true_ned=(pos[0] - centre[0], pos[1] - centre[1], pos[2] + deck[0]))
+
+
+def _deck_half_size_m(scenario: Path) -> float:
+    """The deck's half size from the scenario's world.toml, for the 3-D view only."""
+    import tomllib
+    try:
+        world = tomllib.loads((scenario / "world.toml").read_text())
+        return float(world.get("platform", {}).get("half_size_m", 0.6))
+    except (OSError, ValueError, TypeError):
+        return 0.6
 
 
 class Emulator:
@@ -311,7 +323,9 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                 recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
             if rerun:
                 from .telemetry import RerunTelemetry
-                loop.telemetry = RerunTelemetry(rerun)
+                loop.telemetry = RerunTelemetry(rerun, camera=camera,
+                                                deck_half_size_m=_deck_half_size_m(scenario))
+                loop.telemetry.attach(loop)        # the tuning panels: gains, integrals, state
             flying = time.monotonic()
             try:
                 # Lockstep ends on simulated time alone (a wall-clock limit would

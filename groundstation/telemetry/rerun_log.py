@@ -11,6 +11,15 @@ clock in the recording (host time would mix the link delay into every plot).  Re
 the current time per thread, so setting it in every call also makes the methods safe to call
 from the link thread and the flight loop alike.
 
+The default blueprint (:func:`tuning_blueprint`) is laid out for tuning, four tabs: *flight*
+(camera, 3-D world, w against w*, heights with the ideal descent, roll and pitch estimate
+against setpoint, thrust, the mission and firmware texts), *control* (thrust, integral terms,
+saturation, thrust fraction, the gain schedule, yaw), *flow quality* (camera, points, residual,
+validity, conditioning, why frames were invalid) and *vehicle & link* (motors, latency,
+bytes/s, loss, RTT, bad data, armed, phase, the firmware's mode and status texts).  Every time
+series view lists its entities explicitly (:data:`PLOTS`) and holds one unit only
+(:data:`UNITS`; tests/groundstation/test_rerun_log.py checks the saved blueprint).
+
 Entity layout::
 
     camera/image                 the camera frame (JPEG, or raw grey with jpeg_quality=None)
@@ -19,7 +28,23 @@ Entity layout::
                                  points, scaled by ``flow_arrow_scale`` (default x5: one
                                  frame's motion is a pixel or two, invisible unscaled)
     flow/w/{x,y,z}               w = (v - v_t)/d, NED, 1/s (only when valid)
-    flow/valid, flow/inliers, flow/residual_px
+    flow/w_star                  w* of (4.30), 1/s, in LAND
+    flow/valid, flow/inliers, flow/tracked, flow/residual_px, flow/condition
+    flow/reason                  TextLog: why a frame was invalid (on change of reason)
+    control/integral/{x,y,z}     kI int(w) dt, N (the integral's contribution to u)
+    control/saturation/{tilt,thrust}   1 while that clamp of (4.31) acts
+    control/thrust_frac          thrust setpoint as a fraction of the maximum
+    gains/height_scale           hover gain factor min(1, h/h_ref)
+    gains/k_h                    landing gain k(h), 1/s
+    height/ideal                 h0 e^(-w* t) from the start of LAND (h0: the sonar then), m
+    latency/frame_ms             capture to the loop's answer, ms
+    vehicle/mode                 TextLog of the firmware's mode, on change; vehicle/armed 0/1
+    vehicle/status               TextLog of the firmware's STATUSTEXTs (level from severity)
+    attitude/true/{roll,pitch,yaw}_deg   SITL truth
+    world/deck                   the deck as a box (SITL: where the truth says it is)
+    world/trail                  the last 10 s of the vehicle's position (LineStrips3D)
+    world/vehicle/camera         the camera: Pinhole (intrinsics) on its mount, with every
+                                 ``pinhole_image_every``-th image
     control/u/{x,y,z}            thrust vector u = T R e3 (N, NED) from the flow law
     control/thrust_n             T_d
     control/setpoint/{roll,pitch,yaw}_deg   Z-Y-X Euler angles of q_d
@@ -32,12 +57,19 @@ Entity layout::
     mission/phase_index          PHASE_INDEX[name] (order of groundstation.mission.Phase; -1
                                  for a name not in it)
     world                        ViewCoordinates FRD (NED: x north, y east, z down), static
-    world/vehicle                Transform3D: position and attitude body FRD -> NED
+    world/vehicle                Transform3D: position and attitude body FRD -> NED; the
+                                 position is the truth in SITL (inertial NED, the deck moves)
+                                 and the flow estimate otherwise (relative to the start,
+                                 the deck at the origin)
     world/vehicle/model/*        quadrotor "+" model (static): arms, rotor rings, front red
     world/vehicle/thrust         Arrows3D of the thrust force -T_d R(q_d) e3 (up when level),
                                  ``thrust_arrow_m_per_n`` metres per newton; this entity
                                  carries the inverse attitude, so its vector is in NED axes
-    world/position/{est,true}    Points3D
+    world/position/{est,true}    Points3D, in the 3-D view's frame (the deck-relative
+                                 positions moved by where the deck is)
+
+RTT: in lockstep the ground station's clock stands still while a packet crosses, so the
+measured RTT is exactly 0; it is not plotted then (an RTT of 0 would read as a perfect link).
 
 Cost (one core, benchmarks/bench_rerun_log.py): ~0.6-0.8 ms a tick for all the scalars,
 points, arrows and transforms (see :class:`_Sender`), plus ~0.6 ms to JPEG-encode a
@@ -49,6 +81,7 @@ Rerun's connection timeout.  ``spawn`` starts the ``rerun`` viewer from the reru
 """
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import uuid
@@ -234,23 +267,133 @@ class _Sender:
         self.send(path, {"Scalars:scalars": v}, lambda: rr.Scalars(v))
 
 
-def _default_blueprint():
-    """Camera, 3-D world and the time series side by side, so a spawned viewer is usable
-    without arranging views by hand."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial2DView(origin="camera", name="camera"),
-                         rrb.Spatial3DView(origin="world", name="world")),
-            rrb.Vertical(rrb.TimeSeriesView(origin="flow", name="flow w"),
-                         rrb.TimeSeriesView(origin="control", name="control"),
-                         rrb.TimeSeriesView(origin="height", name="height")),
-            rrb.Vertical(rrb.TimeSeriesView(origin="position", name="position"),
-                         rrb.TimeSeriesView(origin="motors", name="motors"),
-                         rrb.TimeSeriesView(origin="link", name="link"),
-                         rrb.TextLogView(origin="mission", name="mission")),
-        ),
-        collapse_panels=True,
-    )
+#: Time series view name -> the entities it plots; one unit a view (:data:`UNITS`).
+PLOTS = {
+    "w against w* (1/s)": ["flow/w/x", "flow/w/y", "flow/w/z", "flow/w_star"],
+    "height (m)": ["height/sonar", "height/flow", "height/true", "height/ideal"],
+    "roll: estimate, setpoint (deg)": ["attitude/roll_deg", "control/setpoint/roll_deg",
+                                       "attitude/true/roll_deg"],
+    "pitch: estimate, setpoint (deg)": ["attitude/pitch_deg", "control/setpoint/pitch_deg",
+                                        "attitude/true/pitch_deg"],
+    "yaw: estimate, setpoint (deg)": ["attitude/yaw_deg", "control/setpoint/yaw_deg",
+                                      "attitude/true/yaw_deg"],
+    "thrust T_d and u (N)": ["control/thrust_n", "control/u/x", "control/u/y", "control/u/z"],
+    "integral kI int w (N)": ["control/integral/x", "control/integral/y", "control/integral/z"],
+    "saturation (on/off)": ["control/saturation/tilt", "control/saturation/thrust"],
+    "thrust / max": ["control/thrust_frac"],
+    "hover gain factor": ["gains/height_scale"],
+    "landing gain k(h) (1/s)": ["gains/k_h"],
+    "points (count)": ["flow/tracked", "flow/inliers"],
+    "residual (px)": ["flow/residual_px"],
+    "flow valid (on/off)": ["flow/valid"],
+    "conditioning": ["flow/condition"],
+    "position (m)": ["position/est/x", "position/est/y", "position/est/z", "position/true/x",
+                     "position/true/y", "position/true/z"],
+    "motors (PWM us)": ["motors/1", "motors/2", "motors/3", "motors/4"],
+    "latency (ms)": ["latency/frame_ms"],
+    "link (B/s)": ["link/rx_Bps", "link/tx_Bps"],
+    "link loss (fraction)": ["link/loss"],
+    "RTT (ms)": ["link/rtt_ms"],
+    "bad data (count)": ["link/bad_data"],
+    "armed (on/off)": ["vehicle/armed"],
+    "phase (index)": ["mission/phase_index"],
+}
+
+#: The unit of every plotted entity.
+UNITS = {e: unit for unit, names in (
+    ("1/s", ["flow/w/x", "flow/w/y", "flow/w/z", "flow/w_star", "gains/k_h"]),
+    ("m", ["height/sonar", "height/flow", "height/true", "height/ideal"]
+     + [f"position/{w}/{a}" for w in ("est", "true") for a in "xyz"]),
+    ("deg", [f"{p}/{a}_deg" for p in ("attitude", "control/setpoint", "attitude/true")
+             for a in ("roll", "pitch", "yaw")]),
+    ("N", ["control/thrust_n"] + [f"control/{k}/{a}" for k in ("u", "integral") for a in "xyz"]),
+    ("flag", ["control/saturation/tilt", "control/saturation/thrust", "flow/valid",
+              "vehicle/armed"]),
+    ("fraction", ["control/thrust_frac", "link/loss"]),
+    ("factor", ["gains/height_scale"]),
+    ("count", ["flow/tracked", "flow/inliers", "link/bad_data"]),
+    ("px", ["flow/residual_px"]),
+    ("condition number", ["flow/condition"]),
+    ("us", [f"motors/{i}" for i in range(1, 5)]),
+    ("ms", ["latency/frame_ms", "link/rtt_ms"]),
+    ("B/s", ["link/rx_Bps", "link/tx_Bps"]),
+    ("index", ["mission/phase_index"]),
+) for e in names}
+
+#: Legend names and colours of the plotted series (Rerun names a series by its last path
+#: element otherwise: "x, y, z" in every legend).
+SERIES = {
+    "flow/w/x": ("w_x", (31, 119, 180)), "flow/w/y": ("w_y", (255, 127, 14)),
+    "flow/w/z": ("w_z", (44, 160, 44)), "flow/w_star": ("w*", (0, 0, 0)),
+    "height/sonar": ("sonar", (31, 119, 180)), "height/flow": ("flow odometry", (255, 127, 14)),
+    "height/true": ("true", (200, 200, 200)), "height/ideal": ("ideal h0 e^(-w* t)", (0, 0, 0)),
+    **{f"attitude/{a}_deg": (f"{a} estimate", (31, 119, 180)) for a in ("roll", "pitch", "yaw")},
+    **{f"control/setpoint/{a}_deg": (f"{a} setpoint", (255, 127, 14))
+       for a in ("roll", "pitch", "yaw")},
+    **{f"attitude/true/{a}_deg": (f"{a} true", (200, 200, 200)) for a in ("roll", "pitch", "yaw")},
+    "control/thrust_n": ("T_d", (214, 39, 40)),
+    **{f"control/u/{a}": (f"u_{a}", c) for a, c in zip("xyz", ((31, 119, 180), (255, 127, 14),
+                                                                (44, 160, 44)))},
+    **{f"control/integral/{a}": (f"kI int w_{a}", c)
+       for a, c in zip("xyz", ((31, 119, 180), (255, 127, 14), (44, 160, 44)))},
+    "control/saturation/tilt": ("tilt clamped", (214, 39, 40)),
+    "control/saturation/thrust": ("thrust clamped", (148, 103, 189)),
+    "flow/tracked": ("tracked", (31, 119, 180)), "flow/inliers": ("inliers", (44, 160, 44)),
+    "link/rx_Bps": ("rx", (31, 119, 180)), "link/tx_Bps": ("tx", (255, 127, 14)),
+    **{f"position/est/{a}": (f"est {a}", c) for a, c in zip("xyz", ((31, 119, 180),
+                                                                     (255, 127, 14), (44, 160, 44)))},
+    **{f"position/true/{a}": (f"true {a}", c) for a, c in zip("xyz", ((120, 170, 210),
+                                                                       (250, 190, 130),
+                                                                       (140, 210, 140)))},
+    **{f"motors/{i}": (f"rotor {i}", None) for i in range(1, 5)},
+}
+
+TEXT_LOGS = {"mission and firmware": ["mission/phase", "vehicle/mode", "vehicle/status"],
+             "why frames were invalid": ["flow/reason"]}
+
+
+def _plot(name: str) -> "rrb.TimeSeriesView":
+    return rrb.TimeSeriesView(origin="/", contents=list(PLOTS[name]), name=name)
+
+
+def _texts(name: str) -> "rrb.TextLogView":
+    return rrb.TextLogView(origin="/", contents=list(TEXT_LOGS[name]), name=name)
+
+
+def tuning_blueprint() -> "rrb.Blueprint":
+    """The view laid out for tuning: four tabs, one unit a plot (module docstring)."""
+    camera = rrb.Spatial2DView(origin="camera", name="camera")
+    flight = rrb.Horizontal(
+        rrb.Vertical(camera, rrb.Spatial3DView(origin="world", name="world"), row_shares=[1, 1]),
+        rrb.Vertical(_plot("w against w* (1/s)"), _plot("height (m)"),
+                     _plot("roll: estimate, setpoint (deg)"),
+                     _plot("pitch: estimate, setpoint (deg)")),
+        rrb.Vertical(_plot("thrust T_d and u (N)"), _plot("landing gain k(h) (1/s)"),
+                     _texts("mission and firmware")),
+        column_shares=[1.1, 1.3, 1.0], name="flight")
+    control = rrb.Grid(*(_plot(n) for n in (
+        "thrust T_d and u (N)", "integral kI int w (N)", "saturation (on/off)", "thrust / max",
+        "hover gain factor", "landing gain k(h) (1/s)", "yaw: estimate, setpoint (deg)",
+        "position (m)")), name="control")
+    quality = rrb.Horizontal(
+        rrb.Vertical(rrb.Spatial2DView(origin="camera", name="camera"),
+                     _texts("why frames were invalid")),
+        rrb.Vertical(*(_plot(n) for n in ("points (count)", "residual (px)",
+                                          "flow valid (on/off)", "conditioning"))),
+        name="flow quality")
+    vehicle = rrb.Horizontal(
+        rrb.Grid(*(_plot(n) for n in ("motors (PWM us)", "latency (ms)", "link (B/s)",
+                                      "link loss (fraction)", "RTT (ms)", "bad data (count)",
+                                      "armed (on/off)", "phase (index)"))),
+        _texts("mission and firmware"), column_shares=[2, 1], name="vehicle & link")
+    return rrb.Blueprint(rrb.Tabs(flight, control, quality, vehicle, active_tab=0),
+                         collapse_panels=True)
+
+
+_default_blueprint = tuning_blueprint
+
+_SEVERITY_LEVEL = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN",
+                   5: "INFO", 6: "INFO", 7: "DEBUG"}
 
 
 # -- the recorder -----------------------------------------------------------------------------
@@ -261,13 +404,17 @@ class RerunTelemetry:
     ``image_every`` logs every Nth frame's image (points and flow vectors every frame);
     ``jpeg_quality`` None logs raw grey (300 kB a 640x480 frame, 7.7 MB/s at 25 Hz) instead of
     JPEG.  ``blueprint`` False leaves the viewer's layout alone.  ``fast_log`` False sends
-    everything through ``rr.log`` (see :class:`_Sender`)."""
+    everything through ``rr.log`` (see :class:`_Sender`).  ``camera`` (a CameraParams; default
+    the built-in one) gives the pinhole; ``deck_half_size_m`` the deck box; the tuning panels
+    (gains, integrals, saturation, latency, firmware state) come from :meth:`attach`."""
 
     def __init__(self, target, *, application_id: str = "flowland", recording_id=None,
                  image_every: int = 1, jpeg_quality: int | None = 50,
                  flow_arrow_scale: float = 5.0, thrust_arrow_m_per_n: float = 0.02,
                  arm_length_m: float = 0.27, rotor_radius_m: float = 0.12,
-                 blueprint: bool = True, fast_log: bool = True):
+                 blueprint: bool = True, fast_log: bool = True, camera=None,
+                 deck_half_size_m: float = 0.6, pinhole_image_every: int = 5,
+                 trail_s: float = 10.0):
         kind, arg = parse_target(target) if isinstance(target, str) else target
         if int(image_every) < 1:
             raise ValueError(f"image_every must be >= 1, got {image_every!r}")
@@ -281,11 +428,26 @@ class RerunTelemetry:
         self._frames = 0
         self._last_phase: str | None = None
         self._closed = False
+        if camera is None:
+            from flightmath.camera import CameraParams
+            camera = CameraParams()
+        self.camera = camera
+        self.deck_half_size_m = float(deck_half_size_m)
+        self.pinhole_image_every = max(1, int(pinhole_image_every))
+        self._trail: collections.deque = collections.deque(maxlen=max(2, int(25 * trail_s)))
+        self._trail_updates = 0
+        self._deck_offset = np.zeros(3)      # where the deck is in the 3-D view's frame
+        self._have_truth = False
+        self._ki = None                      # kI (N) per axis, for the integral plot
+        self._client = None
+        self._land = None                    # (t0, h0, w*) once LAND began
+        self._last_mode = self._last_reason = None
+        self._last_armed = None
         self.rec = rr.RecordingStream(application_id,
                                       recording_id=recording_id or str(uuid.uuid4()))
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
-        self._open_sink(kind, arg, _default_blueprint() if blueprint else None)
+        self._open_sink(kind, arg, tuning_blueprint() if blueprint else None)
         self._send = _Sender(self.rec, fast=fast_log)
         self._log_static(arm_length_m, rotor_radius_m)
 
@@ -311,9 +473,25 @@ class RerunTelemetry:
         log("world/vehicle/model/body",
             rr.Boxes3D(half_sizes=[[0.06, 0.06, 0.03]], colors=[_ARM_RGB]), static=True)
         # Styles never change: static, so each tick sends only positions and vectors.
-        log("camera/image/points", rr.Points2D.from_fields(colors=[_EST_RGB], radii=1.5),
+        log("camera/image/points", rr.Points2D.from_fields(colors=[_EST_RGB], radii=3.0),
             static=True)
-        log("camera/image/flow", rr.Arrows2D.from_fields(colors=[_THRUST_RGB], radii=0.75),
+        log("camera/image/flow", rr.Arrows2D.from_fields(colors=[_THRUST_RGB], radii=1.5),
+            static=True)
+        for path, (name, rgb) in SERIES.items():
+            log(path, rr.SeriesLines(names=name, colors=None if rgb is None else [rgb]),
+                static=True)
+        for path in ("control/saturation/tilt", "control/saturation/thrust", "flow/valid",
+                     "vehicle/armed", "mission/phase_index"):
+            log(path, rr.SeriesLines(interpolation_mode="StepAfter"), static=True)
+        cam = self.camera
+        log("world/vehicle/camera", rr.Transform3D(mat3x3=cam.r_body_from_camera), static=True)
+        log("world/vehicle/camera", rr.Pinhole(
+            focal_length=[cam.fx_px, cam.fy_px], principal_point=[cam.cx_px, cam.cy_px],
+            width=cam.width_px, height=cam.height_px, image_plane_distance=0.25), static=True)
+        h = self.deck_half_size_m
+        log("world/deck", rr.Boxes3D(centers=[[0.0, 0.0, 0.03]], half_sizes=[[h, h, 0.03]],
+                                     colors=[(90, 110, 160)], fill_mode="solid"), static=True)
+        log("world/trail", rr.LineStrips3D.from_fields(colors=[_TRUE_RGB], radii=0.008),
             static=True)
         log("world/vehicle/thrust", rr.Arrows3D.from_fields(colors=[_THRUST_RGB], radii=0.01),
             static=True)
@@ -362,7 +540,10 @@ class RerunTelemetry:
         vectors (``FlowEstimate.points_px``/``next_points_px``) scaled ``flow_arrow_scale``."""
         self._at(t_vehicle_s)
         if image_u8_gray is not None and self._frames % self.image_every == 0:
-            self.rec.log("camera/image", self._image(image_u8_gray))
+            image = self._image(image_u8_gray)
+            self.rec.log("camera/image", image)
+            if (self._frames // self.image_every) % self.pinhole_image_every == 0:
+                self.rec.log("world/vehicle/camera/image", image)
         if image_u8_gray is not None:
             self._frames += 1
         if points_px is None:
@@ -435,8 +616,39 @@ class RerunTelemetry:
             p = np.asarray(p, dtype=float).reshape(3)
             self._xyz(f"position/{name}", p)
             if np.all(np.isfinite(p)):
-                self._send.send(f"world/position/{name}", {"Points3D:positions": p},
-                                lambda p=p: rr.Points3D([p]))
+                q = p + self._deck_offset
+                self._send.send(f"world/position/{name}", {"Points3D:positions": q},
+                                lambda q=q: rr.Points3D([q]))
+                if name == "est" and not self._have_truth:
+                    self._place_vehicle(q)
+
+    def _place_vehicle(self, p_ned) -> None:
+        """The vehicle model at ``p_ned`` (the 3-D view's frame) and its trail."""
+        p = np.asarray(p_ned, dtype=float).reshape(3)
+        self._send.send("world/vehicle", {"Transform3D:translation": p},
+                        lambda: rr.Transform3D.from_fields(translation=p))
+        self._trail.append(p)
+        self._trail_updates += 1
+        if self._trail_updates % 5 == 0 and len(self._trail) > 1:
+            self.rec.log("world/trail", rr.LineStrips3D.from_fields(strips=[np.array(self._trail)]))
+
+    def truth(self, t_vehicle_s: float, pos_ned, deck_centre_ne=None, deck_height_m=None,
+              euler_rad=None) -> None:
+        """SITL: the true position (inertial NED) moves the model, the deck box is where the
+        deck is (its top at height ``deck_height_m``), the true attitude is plotted."""
+        self._at(t_vehicle_s)
+        self._have_truth = True
+        if deck_centre_ne is not None and deck_height_m is not None:
+            self._deck_offset = np.array([deck_centre_ne[0], deck_centre_ne[1],
+                                          -float(deck_height_m)])
+            d = self._deck_offset
+            self._send.send("world/deck", {"Transform3D:translation": d},
+                            lambda: rr.Transform3D.from_fields(translation=d))
+        if pos_ned is not None:
+            self._place_vehicle(pos_ned)
+        if euler_rad is not None:
+            for name, v in zip(("roll", "pitch", "yaw"), euler_rad):
+                self._scalar(f"attitude/true/{name}_deg", math.degrees(v))
 
     def motors(self, t_vehicle_s: float, pwm_us) -> None:
         self._at(t_vehicle_s)
@@ -450,7 +662,8 @@ class RerunTelemetry:
         self._scalar("link/rx_Bps", report.rx_bytes_per_s)
         self._scalar("link/tx_Bps", report.tx_bytes_per_s)
         rtt = report.rtt_last_s
-        self._scalar("link/rtt_ms", None if rtt is None else 1e3 * rtt)
+        # exactly 0 only in lockstep, where the clock stands still while a packet crosses
+        self._scalar("link/rtt_ms", None if rtt is None or rtt == 0.0 else 1e3 * rtt)
         self._scalar("link/bad_data", report.bad_data)
 
     def phase(self, t_vehicle_s: float, name) -> None:
@@ -464,6 +677,95 @@ class RerunTelemetry:
         self.rec.log("mission/phase", rr.TextLog(name, level="INFO"))
         self._scalar("mission/phase_index", PHASE_INDEX.get(name, -1))
 
+    # -- the tuning panels: one step's row (groundstation.record.COLUMNS) ----------------------
+    def attach(self, loop) -> None:
+        """Feed the tuning panels from the flight loop's step rows and the client's status
+        texts (``groundstation.record.step_rows``: the same rows a recording keeps)."""
+        from ..record import step_rows
+        self.configure(gains=loop.gains)
+        self._client = loop.client
+        step_rows(loop).sinks.append(self.take)
+        loop.client.add_listener(self._on_message)
+
+    def configure(self, gains=None) -> None:
+        if gains is not None:
+            self._ki = np.asarray(gains.ki_n, dtype=float)
+
+    def _on_message(self, msg, t_host_s) -> None:
+        """Reader thread: STATUSTEXT to ``vehicle/status`` at its vehicle time."""
+        if msg.get_type() != "STATUSTEXT" or self._client is None:
+            return
+        c = self._client
+        if not c.timesync_synced:
+            return
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+        self.status_text(c.host_to_vehicle_s(t_host_s), msg.severity, text)
+
+    def status_text(self, t_vehicle_s: float, severity: int, text: str) -> None:
+        self._at(t_vehicle_s)
+        self.rec.log("vehicle/status", rr.TextLog(str(text),
+                                                  level=_SEVERITY_LEVEL.get(int(severity), "INFO")))
+
+    def _row_time(self, r: dict):
+        for key in ("est_t_s", "t_frame_s", "frame_t_vehicle_s"):
+            if r.get(key) is not None:
+                return r[key]
+        c = self._client
+        if c is not None and r.get("t_host_s") is not None and c.timesync_synced:
+            return c.host_to_vehicle_s(r["t_host_s"])
+        return None
+
+    def take(self, r: dict, frame=None) -> None:
+        """One step's row: w*, the ideal descent, integral terms, saturation, the gain
+        schedule, flow quality, latency, the firmware's mode and armed state."""
+        t = self._row_time(r)
+        if t is None:
+            return
+        self._at(t)
+        sc = self._scalar
+        if r.get("w_star_1_s") is not None:
+            sc("flow/w_star", r["w_star_1_s"])
+        phase = r.get("phase")
+        if phase == Phase.LAND.value:
+            if self._land is None and r.get("w_star_1_s") is not None:
+                h0 = r.get("sonar_h_m") if r.get("sonar_h_m") is not None else r.get("sonar_m")
+                if h0 is not None:
+                    self._land = (t, float(h0), float(r["w_star_1_s"]))
+            if self._land is not None:
+                t0, h0, ws = self._land
+                sc("height/ideal", h0 * math.exp(-ws * (t - t0)))
+        if r.get("est_t_s") is not None:
+            sc("flow/tracked", r.get("n_tracked"))
+            sc("flow/condition", r.get("condition"))
+            reason = r.get("reason") or ""
+            key = reason.split(" (")[0]
+            if reason and key != self._last_reason:
+                self.rec.log("flow/reason", rr.TextLog(reason, level="WARN"))
+            self._last_reason = key if reason else None
+        if r.get("int_x") is not None and self._ki is not None:
+            for k, axis in enumerate("xyz"):
+                sc(f"control/integral/{axis}", self._ki[k] * float(r[f"int_{axis}"]))
+        for name in ("tilt", "thrust"):
+            v = r.get(f"{name}_clamped")
+            if v is not None:
+                sc(f"control/saturation/{name}", 1.0 if v else 0.0)
+        sc("control/thrust_frac", r.get("thrust_frac"))
+        sc("gains/height_scale", r.get("height_scale"))
+        sc("gains/k_h", r.get("k_h_1_s"))
+        if r.get("latency_s") is not None:
+            sc("latency/frame_ms", 1e3 * float(r["latency_s"]))
+        mode = r.get("mode")
+        if mode and mode != self._last_mode:
+            self._last_mode = mode
+            self.rec.log("vehicle/mode", rr.TextLog(f"mode {mode}", level="INFO"))
+        armed = r.get("armed")
+        if armed is not None and armed != self._last_armed:
+            self._last_armed = armed
+            self.rec.log("vehicle/mode", rr.TextLog("armed" if armed else "disarmed",
+                                                    level="WARN" if armed else "INFO"))
+        if armed is not None:
+            sc("vehicle/armed", 1.0 if armed else 0.0)
+
     # -- lifetime -----------------------------------------------------------------------------
     def close(self, timeout_s: float = 10.0) -> bool:
         """Flush and let go of the sink; a ``save:`` file is complete (footer written) after.
@@ -473,6 +775,11 @@ class RerunTelemetry:
         if self._closed:
             return True
         self._closed = True
+        if self._client is not None:
+            try:
+                self._client.remove_listener(self._on_message)
+            except Exception:  # noqa: BLE001 - the client may be gone already
+                pass
         ok = True
         try:
             self.rec.flush(timeout_sec=timeout_s)

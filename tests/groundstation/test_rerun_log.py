@@ -6,6 +6,7 @@ holds is compared with what was logged: entity paths, scalar values at given veh
 the timeline's kind and unit, the attitude quaternion's convention (against scipy as an
 independent judge of xyzw), the flow vectors, the image, the phase log.
 """
+import math
 from types import SimpleNamespace
 
 import cv2
@@ -378,3 +379,193 @@ def test_the_flow_pipeline_hands_over_its_tracked_points(tmp_path):
     got = values(read_rrd(path), "camera/image/flow", "Arrows2D:vectors")
     (vectors,) = got.values()
     assert np.allclose(vectors, 5.0 * (est.next_points_px - est.points_px), atol=1e-4)
+
+
+# -- the view laid out for tuning (issue 14) ----------------------------------------------------
+# The unit of every plotted quantity, restated here from what each one is (not imported from
+# rerun_log, whose own table is what is being checked).
+ANGLE = [f"{p}/{a}_deg" for p in ("attitude", "control/setpoint", "attitude/true")
+         for a in ("roll", "pitch", "yaw")]
+UNIT_OF = {
+    **{f"flow/w/{a}": "1/s" for a in "xyz"}, "flow/w_star": "1/s", "gains/k_h": "1/s",
+    **{e: "m" for e in ("height/sonar", "height/flow", "height/true", "height/ideal")},
+    **{f"position/{w}/{a}": "m" for w in ("est", "true") for a in "xyz"},
+    **{e: "deg" for e in ANGLE},
+    "control/thrust_n": "N", **{f"control/{k}/{a}": "N" for k in ("u", "integral") for a in "xyz"},
+    "control/saturation/tilt": "on/off", "control/saturation/thrust": "on/off",
+    "flow/valid": "on/off", "vehicle/armed": "on/off",
+    "control/thrust_frac": "fraction of max thrust", "link/loss": "fraction of packets",
+    "gains/height_scale": "gain factor", "flow/tracked": "points", "flow/inliers": "points",
+    "link/bad_data": "bad packets", "flow/residual_px": "px", "flow/condition": "cond",
+    **{f"motors/{i}": "us" for i in range(1, 5)}, "latency/frame_ms": "ms", "link/rtt_ms": "ms",
+    "link/rx_Bps": "B/s", "link/tx_Bps": "B/s", "mission/phase_index": "phase",
+}
+
+
+def _tuning_session(path):
+    """A landing's worth of every input the tuning panels take, saved with the blueprint."""
+    gains = SimpleNamespace(ki_n=(0.5, 0.6, 2.0))
+    with RerunTelemetry(f"save:{path}") as tel:          # with the default (tuning) blueprint
+        tel.configure(gains=gains)
+        for k in range(8):
+            t = T0 + k * DT
+            land = k >= 3
+            row = {"est_t_s": t, "phase": "LAND" if land else "HOVER", "n_tracked": 200 - k,
+                   "condition": 40.0 + k, "reason": "" if k % 4 else "only 12 points tracked (< 30)",
+                   "int_x": 0.1 * k, "int_y": -0.2, "int_z": 0.0, "tilt_clamped": k == 5,
+                   "thrust_clamped": False, "thrust_frac": 0.4, "height_scale": 0.9,
+                   "k_h_1_s": 2.5 if land else None, "w_star_1_s": 0.1 if land else None,
+                   "sonar_h_m": 1.0 - 0.01 * k, "sonar_m": 1.0, "latency_s": 0.06 + 0.001 * k,
+                   "mode": "GUIDED_NOGPS" if k else "ALT_HOLD", "armed": k < 7}
+            tel.take(row)
+            tel.flow(t, W[k % len(W)], W[k % len(W)] is not None, 150 + k, 0.1)
+            tel.setpoint(t, [0.5, -0.3, 14.0], Q_D, 14.5)
+            tel.attitude(t, Q)
+            tel.heights(t, sonar_m=1.0, flow_m=1.0, true_m=1.0)
+            tel.positions(t, est_ned=POS, true_ned=POS)
+            tel.truth(t, POS + [0.0, 0.0, -0.01 * k], (1.0, 2.0), 0.3 + 0.01 * k, (0.1, -0.2, 0.7))
+            tel.motors(t, [1500, 1510, 1490, 1505])
+            tel.link(t, SimpleNamespace(loss_fraction=0.0, rx_bytes_per_s=3000.0,
+                                        tx_bytes_per_s=400.0, bad_data=0,
+                                        rtt_last_s=0.0 if k < 4 else 0.02))
+            tel.phase(t, row["phase"])
+        tel.status_text(T0 + DT, 4, "PreArm: compass not calibrated")
+        tel.frame(T0, _smooth_image(np.random.default_rng(1)))
+    return gains
+
+
+@pytest.fixture(scope="module")
+def tuning(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tuning") / "t.rrd"
+    gains = _tuning_session(path)
+    return read_rrd(path), path, gains
+
+
+def _blueprint_views(path):
+    """{view id: {"kind", "name", "contents"}} from the blueprint store saved in the .rrd."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    views = {}
+    for chunk in reader.stream(store=store).to_chunks():
+        batch = chunk.to_record_batch()
+        cols = {n: batch.column(n).to_pylist() for n in batch.schema.names
+                if n.startswith(("ViewBlueprint:", "ViewContents:"))}
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view":
+            continue
+        v = views.setdefault(parts[1], {})
+        if "ViewBlueprint:class_identifier" in cols:
+            v["kind"] = cols["ViewBlueprint:class_identifier"][-1][0]
+            v["name"] = cols["ViewBlueprint:display_name"][-1][0]
+        if "ViewContents:query" in cols:
+            v["contents"] = cols["ViewContents:query"][-1]
+    return views
+
+
+def test_every_plot_holds_one_unit(tuning):
+    rec, path, _ = tuning
+    views = _blueprint_views(path)
+    series = [v for v in views.values() if v.get("kind") == "TimeSeries"]
+    assert len(series) >= 20
+    plotted = set()
+    for v in series:
+        entities = v["contents"]
+        assert all("*" not in e and not e.startswith(("+", "-")) for e in entities), v
+        units = {UNIT_OF[e] for e in entities}
+        assert len(units) == 1, f"view {v['name']!r} mixes {units}"
+        plotted |= set(entities)
+    # every scalar the recording holds is in some plot (nothing recorded out of sight)
+    scalar_entities = {e[1:] for e, rows in rec.items()
+                       if any("Scalars:scalars" in r for _, r in rows)}
+    assert scalar_entities <= plotted, scalar_entities - plotted
+    # the issue's complaints, one by one
+    with_w = [v for v in series if "flow/w/z" in v["contents"]]
+    assert with_w and all("flow/w_star" in v["contents"] for v in with_w)          # w vs w*
+    assert not any("flow/inliers" in v["contents"] for v in with_w)
+    for axis in ("roll", "pitch"):                            # estimate beside setpoint
+        assert any({f"attitude/{axis}_deg", f"control/setpoint/{axis}_deg"} <= set(v["contents"])
+                   for v in series)
+    assert not any("control/thrust_n" in v["contents"] and
+                   "control/setpoint/roll_deg" in v["contents"] for v in series)
+    assert not any("link/rx_Bps" in v["contents"] and
+                   ({"link/loss", "link/rtt_ms"} & set(v["contents"])) for v in series)
+    kinds = {v.get("kind") for v in views.values()}
+    assert {"2D", "3D", "TextLog", "TimeSeries"} <= kinds
+
+
+def test_tuning_panels_from_the_step_rows(tuning):
+    rec, _, gains = tuning
+    ts = times(8)
+    integral = scalars(rec, "control/integral/x")
+    assert integral == pytest.approx({t: gains.ki_n[0] * 0.1 * k for k, t in enumerate(ts)})
+    assert scalars(rec, "control/integral/y")[ts[0]] == pytest.approx(0.6 * -0.2)
+    assert scalars(rec, "flow/w_star") == {t: 0.1 for t in ts[3:]}
+    # the ideal descent h0 e^(-w* (t - t0)) from the first LAND row, h0 its sonar height
+    ideal = scalars(rec, "height/ideal")
+    assert sorted(ideal) == ts[3:]
+    for t in ts[3:]:
+        assert ideal[t] == pytest.approx(0.97 * math.exp(-0.1 * (t - ts[3])), rel=1e-9)
+    assert scalars(rec, "control/saturation/tilt") == {t: float(k == 5) for k, t in enumerate(ts)}
+    assert scalars(rec, "latency/frame_ms") == pytest.approx(
+        {t: 60.0 + k for k, t in enumerate(ts)})
+    assert scalars(rec, "gains/k_h") == {t: 2.5 for t in ts[3:]}
+    assert scalars(rec, "flow/tracked") == {t: 200.0 - k for k, t in enumerate(ts)}
+    modes = [row["TextLog:text"][0] for t, row in rec["/vehicle/mode"] if "TextLog:text" in row]
+    assert modes[:2] == ["mode ALT_HOLD", "armed"] and "mode GUIDED_NOGPS" in modes
+    assert modes[-1] == "disarmed"
+    reasons = values(rec, "flow/reason", "TextLog:text")
+    assert [v[0] for v in reasons.values()] == ["only 12 points tracked (< 30)"] * 2  # k=0, 4
+    (status,) = values(rec, "vehicle/status", "TextLog:text").values()
+    assert status == ["PreArm: compass not calibrated"]
+    assert values(rec, "vehicle/status", "TextLog:level") == {round(T0 + DT, 9): ["WARN"]} or \
+        list(values(rec, "vehicle/status", "TextLog:level").values()) == [["WARN"]]
+
+
+def test_rtt_of_exactly_zero_is_not_plotted(tuning):
+    rec, _, _ = tuning
+    assert sorted(scalars(rec, "link/rtt_ms")) == times(8)[4:]
+
+
+def test_the_vehicle_and_the_deck_where_the_truth_puts_them(tuning):
+    rec, _, _ = tuning
+    ts = times(8)
+    trans = values(rec, "world/vehicle", "Transform3D:translation")
+    last = trans[max(trans)][0]
+    assert np.allclose(last, POS + [0.0, 0.0, -0.07], atol=1e-6)
+    deck = values(rec, "world/deck", "Transform3D:translation")
+    for k, t in enumerate(ts):
+        assert np.allclose(deck[t][0], [1.0, 2.0, -(0.3 + 0.01 * k)], atol=1e-6)   # NED: up is -z
+    (box,) = values(rec, "world/deck", "Boxes3D:half_sizes", static=True).values()
+    assert np.allclose(box[0][:2], [0.6, 0.6])
+    strips = values(rec, "world/trail", "LineStrips3D:strips")
+    # every 5th placement: the estimate first (no truth yet), then the truth of steps 0-3
+    want = [POS] + [POS + [0.0, 0.0, -0.01 * k] for k in range(4)]
+    assert np.allclose(strips[min(strips)][0], want, atol=1e-6)
+    # the estimated position is drawn in the same frame: the deck-relative value moved by the deck
+    est = values(rec, "world/position/est", "Points3D:positions")
+    assert np.allclose(est[ts[5]][0], POS + [1.0, 2.0, -0.34], atol=1e-6)
+    roll = scalars(rec, "attitude/true/roll_deg")
+    assert roll[ts[0]] == pytest.approx(math.degrees(0.1))
+
+
+def test_the_camera_pinhole_on_its_mount(tuning):
+    from flightmath.camera import CameraParams
+    rec, _, _ = tuning
+    cam = CameraParams()
+    (k,) = values(rec, "world/vehicle/camera", "Pinhole:image_from_camera", static=True).values()
+    # Rerun stores the 3x3 matrix column-major
+    assert np.allclose(np.array(k[0]).reshape(3, 3).T, cam.matrix)
+    (r,) = values(rec, "world/vehicle/camera", "Transform3D:mat3x3", static=True).values()
+    assert np.allclose(np.array(r[0]).reshape(3, 3).T, cam.r_body_from_camera)
+    # a camera looking down: its optical axis (camera z) is body +z
+    assert np.allclose(cam.r_body_from_camera @ [0, 0, 1], [0, 0, 1])
+    assert "/world/vehicle/camera/image" in rec
+
+
+def test_legends_name_the_series(tuning):
+    rec, _, _ = tuning
+    names = {e: v[0] for e, v in ((e, values(rec, e[1:], "SeriesLines:names", static=True))
+                                  for e in rec) for v in v.values()}
+    assert names["/flow/w/z"] == "w_z" and names["/flow/w_star"] == "w*"
+    assert names["/control/setpoint/roll_deg"] == "roll setpoint"
+    assert names["/attitude/roll_deg"] == "roll estimate"
