@@ -324,9 +324,9 @@ UNITS = {e: unit for unit, names in (
 #: element otherwise: "x, y, z" in every legend).
 SERIES = {
     "flow/w/x": ("w_x", (31, 119, 180)), "flow/w/y": ("w_y", (255, 127, 14)),
-    "flow/w/z": ("w_z", (44, 160, 44)), "flow/w_star": ("w*", (0, 0, 0)),
+    "flow/w/z": ("w_z", (44, 160, 44)), "flow/w_star": ("w*", (230, 60, 230)),
     "height/sonar": ("sonar", (31, 119, 180)), "height/flow": ("flow odometry", (255, 127, 14)),
-    "height/true": ("true", (200, 200, 200)), "height/ideal": ("ideal h0 e^(-w* t)", (0, 0, 0)),
+    "height/true": ("true", (200, 200, 200)), "height/ideal": ("ideal h0 e^(-w* t)", (230, 60, 230)),
     **{f"attitude/{a}_deg": (f"{a} estimate", (31, 119, 180)) for a in ("roll", "pitch", "yaw")},
     **{f"control/setpoint/{a}_deg": (f"{a} setpoint", (255, 127, 14))
        for a in ("roll", "pitch", "yaw")},
@@ -346,22 +346,30 @@ SERIES = {
                                                                        (250, 190, 130),
                                                                        (140, 210, 140)))},
     **{f"motors/{i}": (f"rotor {i}", None) for i in range(1, 5)},
+    "gains/k_h": ("k(h)", (31, 119, 180)), "gains/height_scale": ("min(1, h/h_ref)", (44, 160, 44)),
+    "latency/frame_ms": ("capture to answer", (31, 119, 180)),
 }
+
+#: Plots whose y range is set for the part a tuner reads: w near hover and landing (the
+#: take-off's -1/s would flatten w* and the descent); zoom out in the viewer for the rest.
+Y_RANGE = {"w against w* (1/s)": (-0.3, 0.3)}
 
 TEXT_LOGS = {"mission and firmware": ["mission/phase", "vehicle/mode", "vehicle/status"],
              "why frames were invalid": ["flow/reason"]}
 
 
 def _plot(name: str) -> "rrb.TimeSeriesView":
-    return rrb.TimeSeriesView(origin="/", contents=list(PLOTS[name]), name=name)
+    axis = rrb.ScalarAxis(range=Y_RANGE[name]) if name in Y_RANGE else None
+    return rrb.TimeSeriesView(origin="/", contents=list(PLOTS[name]), name=name, axis_y=axis)
 
 
 def _texts(name: str) -> "rrb.TextLogView":
     return rrb.TextLogView(origin="/", contents=list(TEXT_LOGS[name]), name=name)
 
 
-def tuning_blueprint() -> "rrb.Blueprint":
-    """The view laid out for tuning: four tabs, one unit a plot (module docstring)."""
+def tuning_blueprint(active_tab: int | str = 0, time_panel=None) -> "rrb.Blueprint":
+    """The view laid out for tuning: four tabs, one unit a plot (module docstring);
+    ``time_panel`` an ``rrb.TimePanel`` (e.g. a playback speed for screenshots)."""
     camera = rrb.Spatial2DView(origin="camera", name="camera")
     flight = rrb.Horizontal(
         rrb.Vertical(camera, rrb.Spatial3DView(origin="world", name="world"), row_shares=[1, 1]),
@@ -386,8 +394,10 @@ def tuning_blueprint() -> "rrb.Blueprint":
                                       "link loss (fraction)", "RTT (ms)", "bad data (count)",
                                       "armed (on/off)", "phase (index)"))),
         _texts("mission and firmware"), column_shares=[2, 1], name="vehicle & link")
-    return rrb.Blueprint(rrb.Tabs(flight, control, quality, vehicle, active_tab=0),
-                         collapse_panels=True)
+    parts = [rrb.Tabs(flight, control, quality, vehicle, active_tab=active_tab)]
+    if time_panel is not None:
+        parts.append(time_panel)
+    return rrb.Blueprint(*parts, collapse_panels=True)
 
 
 _default_blueprint = tuning_blueprint

@@ -165,3 +165,25 @@ def test_a_recording_killed_mid_flight_replays_up_to_the_cut(tmp_path):
     assert s["setpoints_compared"] > 100
     assert s["identical"] == s["setpoints_compared"], res.problems
     assert math.isclose(s["input_attitude_max_diff_deg"], 0.0)
+
+
+def test_replay_draws_the_same_rerun_view(flight, tmp_path):
+    from groundstation.telemetry import RerunTelemetry
+    from tests.groundstation.test_rerun_log import read_rrd, scalars
+    folder, _ = flight
+    path = tmp_path / "replay.rrd"
+    with RerunTelemetry(f"save:{path}", application_id="flowland-replay") as tel:
+        res = replay(folder, telemetry=tel)
+    rec = read_rrd(path)
+    for entity in ("camera/image", "camera/image/points", "flow/w/z", "control/thrust_n",
+                   "control/integral/x", "gains/height_scale", "flow/tracked", "latency/frame_ms",
+                   "vehicle/mode", "vehicle/status", "attitude/roll_deg", "world/vehicle",
+                   "mission/phase"):
+        assert "/" + entity in rec, entity
+    wz = scalars(rec, "flow/w/z")
+    flown = [(round(r["t_s"], 9), r["flown_w"][2]) for r in res.rows if r["flown_w"] is not None]
+    assert len(flown) > 100
+    for t, w in flown:                     # the replay draws the flow the flight flew on
+        assert wz[t] == w
+    texts = [row["TextLog:text"][0] for _, row in rec["/vehicle/status"] if "TextLog:text" in row]
+    assert "Arming motors" in texts
