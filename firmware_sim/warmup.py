@@ -18,6 +18,7 @@ mission tests hold it at 0.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -29,6 +30,7 @@ from flightmath.warmup import compile_shared_kernels
 
 from .firmware.config import MODE_GUIDED_NOGPS
 from .firmware.endpoint import Endpoint
+from .firmware.observer import KINDS
 from .firmware.param_table import ParamStore
 from .sitl import PilotInput, Sitl, demo_script
 
@@ -80,4 +82,12 @@ def warm_up(vehicle, firmware, world, sensors, camera=None) -> float:
     if camera is not None:
         camera.warm_up(np.array([0.0, 0.0, -1.0]), from_euler(0.0, 0.0, 0.0), 0.0,
                        sitl.world.platform)
+    # OBS_TYPE may be set in flight: every observer kind's kernels too (a second of ticks each).
+    for kind in KINDS:
+        if kind != firmware.observer.kind:
+            other = dataclasses.replace(firmware, observer=dataclasses.replace(firmware.observer,
+                                                                                kind=kind))
+            s = Sitl(vehicle, other, world, sensors, seed=0, realtime=False)
+            for _ in range(100):
+                s.step(PilotInput())
     return time.perf_counter() - start

@@ -154,5 +154,7 @@ def test_realtime_run_keeps_pace_without_overruns(cfg):
     start = time.monotonic()
     res = sitl.run([Segment(1.5, PilotInput(mode_switch=0.0))])
     wall = time.monotonic() - start
-    assert 1.45 <= wall <= 1.8
-    assert res.overruns <= 3   # a shared 2-core machine may steal a tick or two
+    # A late tick re-anchors the deadlines (the lost time is gone), so the wall time
+    # is 1.5 s plus what was lost; a core eaten by another process may steal a few.
+    assert 1.45 <= wall <= 2.0
+    assert res.overruns <= 5

@@ -289,6 +289,7 @@ def _fuzz_harness():
 
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_parser_survives_random_and_mutated_packets(seed):
     """200 examples x 500 packets = 10^5 random and mutated packets, no crash,
     and a valid command right after the junk is still answered."""

@@ -21,6 +21,7 @@ import math
 import os
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -157,6 +158,7 @@ def test_every_handled_type_has_a_fuzz_builder():
     assert set(Rig().ep.handled_types) == set(BUILDERS)
 
 
+@pytest.mark.slow
 def test_fuzz_every_handled_message_type_through_the_codec():
     rig = Rig(seed=11)
     rng = np.random.default_rng(20261217)

@@ -235,6 +235,7 @@ def tumble_session(tmp_path_factory):
         proc.wait(5)
 
 
+@pytest.mark.slow
 def test_tumble_collect_fit_and_send_against_the_emulator(tumble_session):
     """The fit of readings collected over the link recovers the world's
     distortion (sensors.toml), and once sent, the running firmware's field

@@ -99,6 +99,7 @@ def test_bad_sessions_are_refused(edit, why):
         rc.calibrate(t, ch)
 
 
+@pytest.mark.slow
 def test_calibrate_rc_cli_against_the_emulator(tmp_path):
     """`groundstation calibrate rc --connect` on the emulator process; a second
     ground-station client plays the pilot with RC_CHANNELS_OVERRIDE (the bench

@@ -14,6 +14,9 @@ from groundstation.flow.pipeline import FlowPipeline
 from groundstation.link.client import VehicleClient
 from groundstation.sitl import TruthRecorder
 from groundstation.video.sources import open_source
+import pytest
+
+pytestmark = pytest.mark.slow   # a real-time flight of the emulator process
 
 
 def test_flow_in_flight_matches_truth(emulator):

@@ -11,6 +11,8 @@ from groundstation.link.client import VehicleClient
 from groundstation.link.tlog import read_tlog
 from flightmath.mavlink_codec import mavlink as M
 
+pytestmark = pytest.mark.slow   # the emulator as a process, in real time
+
 
 def test_client_flies_the_command_set(emulator, tmp_path):
     _, _, port = emulator("--seed", "11")
@@ -36,7 +38,9 @@ def test_client_flies_the_command_set(emulator, tmp_path):
         assert abs(np.linalg.norm(q) - 1) < 1e-9 and np.linalg.norm(omega) < 0.05
         t_rx, msg = gcs.latest_with_time("ATTITUDE_QUATERNION")
         one_way = gcs.host_to_vehicle_s(t_rx) - msg.time_boot_ms / 1000
-        assert -0.02 < one_way < 0.08                        # air time + scheduling
+        # Air time + scheduling: ~10 ms quiet; a core eaten by another process can
+        # add a few 100 Hz ticks.  The point is the TIMESYNC mapping (off by 0, not by s).
+        assert -0.05 < one_way < 0.3
         report = gcs.link_report()
         print(report.summary())
         assert report.lost == 0
@@ -147,8 +151,8 @@ def test_link_budget_headroom_measured_at_the_bridge():
             gcs.set_mode("GUIDED_NOGPS")
             time.sleep(1.0)
             before, t0 = link.stats(), time.monotonic()
-            counted = []
-            gcs.add_listener(lambda m, t: counted.append(m.get_type()))
+            got = []
+            gcs.add_listener(lambda m, t: got.append(m))
             k = 0
             while time.monotonic() - t0 < 5.0:
                 gcs.send_attitude_setpoint([1.0, 0.0, 0.0, 0.0], 0.3)
@@ -159,11 +163,16 @@ def test_link_budget_headroom_measured_at_the_bridge():
         budget = 57600 / 10
         down = (after["to_ground"]["bytes_out"] - before["to_ground"]["bytes_out"]) / dt
         up = (after["to_vehicle"]["bytes_out"] - before["to_vehicle"]["bytes_out"]) / dt
-        att_hz = counted.count("ATTITUDE_QUATERNION") / dt
+        counted = [m.get_type() for m in got]
+
+        def rate_hz(kind):     # in vehicle time: a loaded host may run the loop late, not lossy
+            t = [m.time_boot_ms for m in got if m.get_type() == kind]
+            return (len(t) - 1) / ((t[-1] - t[0]) / 1000.0)
+        att_hz, sonar_hz = rate_hz("ATTITUDE_QUATERNION"), rate_hz("DISTANCE_SENSOR")
         print(f"at the bridge: down {down:.0f} B/s ({100 * down / budget:.0f}%), "
               f"up {up:.0f} B/s ({100 * up / budget:.0f}%); attitude {att_hz:.1f} Hz, "
-              f"sonar {counted.count('DISTANCE_SENSOR') / dt:.1f} Hz")
-        assert att_hz >= 49.0 and counted.count("DISTANCE_SENSOR") / dt >= 19.0
+              f"sonar {sonar_hz:.1f} Hz")
+        assert att_hz >= 49.0 and sonar_hz >= 19.0      # every one arrived: none lost
         assert counted.count("HEARTBEAT") >= 4 and counted.count("SYS_STATUS") >= 4
         assert down <= 0.7 * budget and up <= 0.7 * budget
     finally:

@@ -27,6 +27,8 @@ from groundstation.mission import MissionParams
 from groundstation.operator import KeyboardOperator
 from groundstation.sitl import Emulator
 
+pytestmark = pytest.mark.slow   # real-time missions against the emulator process
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -22,6 +22,7 @@ def test_landing_on_ideal_flow_descends_monotonically_and_touches_softly(index):
     assert run["touchdown"]["rel_speed_m_s"] < 0.05
 
 
+@pytest.mark.slow
 def test_figure_command_writes_three_pngs(tmp_path):
     import matplotlib.image as mpimg
     out = subprocess.run([sys.executable, "-m", "groundstation.cli", "figure", "thesis-sim2",

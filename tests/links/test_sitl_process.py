@@ -14,6 +14,8 @@ from pymavlink import mavutil
 
 from flightmath.mavlink_codec import make_codec, mavlink as M
 
+pytestmark = pytest.mark.slow   # the emulator as a process, in real time
+
 
 class Peer:
     """A minimal ground station: codec over pyserial, a reader thread."""
