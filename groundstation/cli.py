@@ -144,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--lockstep", action="store_true",
                       help="the emulator steps with the ground station: repeatable, as fast as "
                            "the machine allows")
+    sitl.add_argument("--forward", default=None, metavar="udp:HOST:PORT",
+                      help="relay the vehicle's MAVLink to another ground station (MAVProxy "
+                           "--master udpin:HOST:PORT) and its commands back, checked")
     sitl.add_argument("--record", default=None, metavar="DIR",
                       help="record the flight into a new folder: frames (lossless), tlog, "
                            "per-frame table (groundstation.record); replay/report read it")
@@ -182,6 +185,9 @@ def _add_run_parser(sub) -> None:
     run.add_argument("--key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     run.add_argument("--tlog", default=None, metavar="FILE",
                      help="record every packet (MAVProxy .tlog format)")
+    run.add_argument("--forward", default=None, metavar="udp:HOST:PORT",
+                     help="relay the vehicle's MAVLink to another ground station (MAVProxy "
+                          "--master udpin:HOST:PORT) and its commands back, checked")
     run.add_argument("--record", default=None, metavar="DIR",
                      help="record the flight into a new folder: frames (lossless), tlog, "
                           "per-frame table (groundstation.record); replay/report read it")

@@ -107,6 +107,9 @@ def prepare(args) -> Setup:
             raise RunError(f"--tlog and --record: the recording keeps the tlog itself "
                            f"({Path(args.record) / 'flight.tlog'}); give one of them")
         check_folder(args.record)
+    if getattr(args, "forward", None):
+        from .forward import parse_forward
+        parse_forward(args.forward)
     from .link.transport import parse_connection_string
     parse_connection_string(args.connect)
     return Setup(mission, gains, camera, vehicle, key, rerun)
@@ -331,9 +334,8 @@ def exit_code(mission: str, flight: Flight) -> int:
 
 # -- the summary ----------------------------------------------------------------------------
 def summary(loop, client, source, flight: Flight, mission: str, code: int) -> dict:
-    rows = loop.log.rows if loop is not None else []
-    frames = sum(1 for r in rows if r.get("latency_s") is not None)
-    valid = sum(1 for r in rows if r.get("flow_valid"))
+    frames = loop.log.frames if loop is not None else 0          # counted over the whole flight
+    valid = loop.log.flow_valid_frames if loop is not None else 0
     out = {
         "exit_code": code,
         "mission": mission,
@@ -403,6 +405,9 @@ def main(args) -> int:
                 stack.callback(recorder.close)      # after the client: its tlog closed first
             client = connect(args, setup, recorder.tlog_path if recorder is not None else None)
             stack.callback(client.close)
+            if getattr(args, "forward", None):
+                from .forward import Forwarder
+                stack.callback(Forwarder(args.forward, client).close)
             wait_vehicle(client, args)
             source = open_video(args, setup.camera)
             stack.callback(source.close)

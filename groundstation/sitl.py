@@ -268,13 +268,15 @@ def _die_with_parent() -> None:
 def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool = False,
         lockstep: bool = False, video_latency_ms: float = 40.0, compute_ms: float = 10.0,
         gains: FlowGains | None = None, rerun: str | None = None,
-        extra_emulator_args: tuple[str, ...] = (), record: str | Path | None = None) -> dict:
+        extra_emulator_args: tuple[str, ...] = (), record: str | Path | None = None,
+        forward: str | None = None) -> dict:
     """Fly the scenario's mission against ``firmware-sim`` in its own process.
 
     ``max_time_s`` bounds the flight: wall-clock seconds from when both
     processes are ready in real time, simulated seconds in lockstep.  ``record``: a folder
     for :class:`groundstation.record.FlightRecorder` (frames, tlog, table; the truth table
-    at the end).  KeyboardInterrupt (Ctrl-C,
+    at the end).  ``forward``: ``udp:HOST:PORT`` of another ground station
+    (:mod:`groundstation.forward`).  KeyboardInterrupt (Ctrl-C,
     or SIGTERM as :func:`main` maps it) ends the flight early: the emulator is
     stopped and the summary says ``interrupted``.
     """
@@ -299,6 +301,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
         from .record import FlightRecorder
         recorder = FlightRecorder(record)
     tlog_path = recorder.tlog_path if recorder is not None else None
+    forwarder = None
     try:
         warm_up(camera)                       # while the emulator warms up too
         ports = emulator.wait_ready(say=say)
@@ -310,6 +313,9 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
         else:
             client = VehicleClient(f"{ports['link-stable']},57600", tlog_path=tlog_path)
         with client:
+            if forward:
+                from .forward import Forwarder
+                forwarder = Forwarder(forward, client)
             if not lockstep:
                 client.wait_heartbeat(timeout_s=10)
             # The radio port is open before the video connects: in lockstep
@@ -317,8 +323,9 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             source = open_source(f"sitl:{ports['video']}", camera)
             if lockstep:
                 source.attach_lockstep(LockstepPeer(client, clock))
+            # Every row kept: the summary's flow_rows (the flight ends with its mission).
             loop = FlightLoop(client, source, FlowPipeline(camera), vehicle, gains or FlowGains(),
-                              mission, lockstep=lockstep)
+                              mission, lockstep=lockstep, log_rows=None)
             if recorder is not None:
                 recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
             if rerun:
@@ -353,6 +360,8 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             source.close(ack=not lockstep)
             if loop.telemetry is not None:
                 loop.telemetry.close()
+            if forwarder is not None:
+                forwarder.close()
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -387,6 +396,8 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     summary["emulator"] = emu_summary
     if recorder is not None:
         summary["recording"] = {"folder": str(recorder.folder), **recorder.counts()}
+    if forwarder is not None:
+        summary["forward"] = dict(forwarder.counters)
     if verbose:
         for line in emulator.stderr_tail:
             if line.startswith("firmware-sim:") and "preparing" not in line:
@@ -413,6 +424,9 @@ def main(args) -> int:
         if getattr(args, "record", None):
             from .record import check_folder
             check_folder(args.record)
+        if getattr(args, "forward", None):
+            from .forward import parse_forward
+            parse_forward(args.forward)
     except (ValueError, OSError) as exc:
         print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
@@ -425,7 +439,8 @@ def main(args) -> int:
     try:
         summary = run(scenario, seed=args.seed, max_time_s=args.max_time, verbose=not args.json,
                       lockstep=args.lockstep, rerun=args.rerun, gains=gains,
-                      record=getattr(args, "record", None))
+                      record=getattr(args, "record", None),
+                      forward=getattr(args, "forward", None))
     except RuntimeError as exc:                       # the emulator would not start
         print(f"groundstation sitl: {exc}", file=sys.stderr)
         return 2
