@@ -8,7 +8,7 @@ latency comes out in both simulated and wall time (in real time they agree;
 in lockstep the simulated one is what the vehicle flies with).
 
 Bounded for a flight of any length: exposures are kept for the last
-``window`` frames (a setpoint answering an older one is not a loop that
+``window`` frames (default 1024: 41 s at 25 Hz; a setpoint answering an older one is not a loop that
 works), and the statistics are over the last ``window`` setpoints.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 
 class LatencyLog:
-    def __init__(self, endpoint, window: int = 4096):
+    def __init__(self, endpoint, window: int = 1024):
         self.endpoint = endpoint
         self.window = window
         self._capture_wall: OrderedDict[int, float] = OrderedDict()   # capture ms -> wall

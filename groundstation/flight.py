@@ -18,10 +18,10 @@ loop reads no other clock than the client's.
 """
 from __future__ import annotations
 
+import collections
 import math
 import queue
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,15 +41,39 @@ from .link.telemetry import slerp
 FLOW_PHASES = (ms.Phase.CLIMB, ms.Phase.HOVER, ms.Phase.LAND)
 
 
-@dataclass
+FLIGHT_LOG_ROWS = 1500   # rows a flight keeps by default: the last 60 s at 25 Hz
+
+
 class FlightLog:
-    rows: list = field(default_factory=list)      # per frame: dict of what happened
-    phases: list = field(default_factory=list)
+    """What happened at each frame: the last ``keep`` rows (a ring, so a flight
+    of any length holds at most ``keep`` of them; ``keep=None`` keeps every row,
+    for a bounded flight whose rows are compared, e.g. ``groundstation sitl``),
+    and counts over the whole flight kept as it goes.  A row a step that must
+    outlive the ring streams to disk (``groundstation.record``)."""
+
+    def __init__(self, keep: int | None = FLIGHT_LOG_ROWS):
+        if keep is not None and keep < 1:
+            raise ValueError(f"keep must be at least 1 or None, got {keep}")
+        self.keep = keep
+        self.rows: collections.deque | list = [] if keep is None else collections.deque(maxlen=keep)
+        self.phases: list = []
+        self.steps = 0               # rows added since the start, kept or not
+        self.frames = 0              # of them, steps with a frame
+        self.flow_valid_frames = 0   # of them, steps with valid flow
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        self.steps += 1
+        if row.get("latency_s") is not None:
+            self.frames += 1
+        if row.get("flow_valid"):
+            self.flow_valid_frames += 1
 
 
 class FlightLoop:
     def __init__(self, client, source, pipeline: FlowPipeline, vehicle: Vehicle, gains: FlowGains,
-                 mission: ms.MissionParams, max_tilt_deg: float = 20.0, lockstep: bool = False):
+                 mission: ms.MissionParams, max_tilt_deg: float = 20.0, lockstep: bool = False,
+                 log_rows: int | None = FLIGHT_LOG_ROWS):
         self.client, self.source, self.pipeline = client, source, pipeline
         self.vehicle, self.gains, self.params = vehicle, gains, mission
         self.max_tilt = math.radians(max_tilt_deg)
@@ -60,7 +84,7 @@ class FlightLoop:
         self.yaw_hold = 0.0
         self.last_flow_t: float | None = None
         self.odo = None
-        self.log = FlightLog()
+        self.log = FlightLog(log_rows)
         self._operator: queue.SimpleQueue = queue.SimpleQueue()   # keyboard thread -> loop
         self._last_setpoint = None
         self._q_flow = None
@@ -280,7 +304,7 @@ class FlightLoop:
                 self.odo = odometry.update(self.odo, est.t_s, est.w_ned)
             row.update(w=est.w_ned.tolist(), u=u.tolist(), thrust_n=sp.thrust_n,
                        h_ratio=self.odo.h_ratio, sonar_m=h)
-        self.log.rows.append(row)
+        self.log.add(row)
         if self.recorder is not None:
             self.recorder.step(self, frame, est, u, sp, row)
         if self.telemetry is not None:

@@ -147,8 +147,15 @@ class MissionState:
     log: tuple[str, ...] = field(default_factory=tuple)
 
 
+MISSION_LOG_KEPT = 256   # the newest lines of MissionState.log (a flight of any length)
+
+
+def _logged(log: tuple[str, ...], line: str) -> tuple[str, ...]:
+    return (log + (line,))[-MISSION_LOG_KEPT:]
+
+
 def _go(state: MissionState, phase: Phase, t: float, why: str, **kw) -> MissionState:
-    return replace(state, phase=phase, since_s=t, log=state.log + (f"{t:7.2f} {phase.value}: {why}",),
+    return replace(state, phase=phase, since_s=t, log=_logged(state.log, f"{t:7.2f} {phase.value}: {why}"),
                    **kw)
 
 
@@ -287,8 +294,8 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
                         touchdown_since_s=None, confirmed_s=None, contact_readings=0,
                         still_frames=0), [Command("flow", "land")])
         if state.confirmed_s is None and state.contact_readings >= p.confirm_readings:
-            state = replace(state, confirmed_s=t, log=state.log + (
-                f"{t:7.2f} TOUCHDOWN: confirmed, sonar x{state.contact_readings}",))
+            state = replace(state, confirmed_s=t, log=_logged(
+                state.log, f"{t:7.2f} TOUCHDOWN: confirmed, sonar x{state.contact_readings}"))
         if state.confirmed_s is not None and t - state.confirmed_s >= p.touchdown_hold_s:
             return state, [Command("disarm")]
         return state, [Command("spool_down", state.confirmed_s)]

@@ -53,6 +53,7 @@ RX_BYTES_BUFFERED = 64 * 1024    # beyond this the oldest unparsed bytes are dro
 RX_QUEUE_LEN = 256               # parsed messages waiting; the oldest dropped beyond
 RX_BUDGET_PER_TICK = 16          # cost units handled per tick
 RX_COST = {"PARAM_SET": 4}       # a parameter change rebuilds tables and answers; others 1
+SETPOINT_LOG_KEPT = 4096         # (sender ms, applied ms) pairs kept for the latency log
 FAULT_REPORT_S = 1.0             # one STATUSTEXT a second per fault source, at most
 F32_MAX = 3.4028234663852886e38
 STATUSTEXT_CHUNKS = 4           # a long text: at most 199 characters
@@ -95,8 +96,9 @@ class Endpoint:
         self.faults: Counter = Counter()       # message type (or sender) -> handler exceptions
         self.last_fault = ""
         # (time_boot_ms the sender gave, boot ms when applied) per accepted
-        # setpoint; bounded, so a long flight cannot grow it without limit.
-        self.setpoint_log: deque = deque(maxlen=100_000)
+        # setpoint; a ring of SETPOINT_LOG_KEPT (the emulator's LatencyLog
+        # drains it every tick; nothing else reads it), so it stays small.
+        self.setpoint_log: deque = deque(maxlen=SETPOINT_LOG_KEPT)
         self._out: list[bytes] = []
         self._said = 0
         self._setpoint_reported = False
