@@ -204,10 +204,22 @@ def _vec(r: dict, names) -> np.ndarray | None:
     return None if any(v is None for v in vals) else np.array(vals, dtype=float)
 
 
+INPUTS = ("auto", "tlog", "table")
+
+
 def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = None,
-           telemetry=None, say=None) -> ReplayResult:
+           telemetry=None, inputs: str = "auto") -> ReplayResult:
     """Replay the recording in ``folder`` (see the module docstring).  ``gains``/``flow``
-    None: as flown.  ``telemetry``: a RerunTelemetry to draw the replay into."""
+    None: as flown.  ``telemetry``: a RerunTelemetry to draw the replay into.
+
+    ``inputs``: where the attitude handed to the pipeline and the sonar height handed to
+    the laws come from: ``tlog`` rebuilt from the tlog (exact for a lockstep recording);
+    ``table`` the values the flight recorded in flight.csv (exact always: in real time a
+    message can arrive between the flight's lookup and the end of its step, so the tlog
+    count is a message or two late); ``auto``: tlog for lockstep recordings, table
+    otherwise.  The other source is compared with it either way."""
+    if inputs not in INPUTS:
+        raise ValueError(f"inputs must be one of {', '.join(INPUTS)}, got {inputs!r}")
     start = time.perf_counter()
     rec = open_recording(folder)
     m = rec.meta
@@ -219,6 +231,8 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     flown_flow = from_dict(m["flow"], FlowParams, source=src, prefix="flow.")
     gains = gains or flown_gains
     flow = flow or flown_flow
+    if inputs == "auto":
+        inputs = "tlog" if m.get("lockstep") else "table"
     tel_in = RecordedTelemetry(rec)
     if telemetry is not None and hasattr(telemetry, "configure"):
         telemetry.configure(gains=gains)
@@ -251,14 +265,14 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
         if r["pipeline"]:
             att = tel_in.buffer.at_vehicle_time(r["t_frame_s"] + lag)
             recorded_q = _vec(r, ("qf_w", "qf_x", "qf_y", "qf_z"))
-            if att is None:
+            if att is None and inputs == "tlog":
                 problems.append(f"step {r['step']}: no attitude at {r['t_frame_s']:.3f} s in "
                                 f"the tlog; the recorded one is used")
-                q_flow = recorded_q
-                flow_att._q_flow, flow_att._t_flow = q_flow, r["t_frame_s"]
-            else:
-                q_flow = flow_att(r["t_frame_s"], att[0])
-            att_err.append(_angle_deg(q_flow, recorded_q))
+            q_rebuilt = None if att is None else flow_att(r["t_frame_s"], att[0])
+            q_flow = recorded_q if inputs == "table" or q_rebuilt is None else q_rebuilt
+            flow_att._q_flow, flow_att._t_flow = q_flow, r["t_frame_s"]
+            if q_rebuilt is not None:
+                att_err.append(_angle_deg(q_rebuilt, recorded_q))
             est = pipeline.process(rec.image(r["frame_seq"]), r["t_frame_s"], q_flow)
         law = r["law"]
         if law is not None and prev_law is None:
@@ -272,8 +286,10 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
             last_flow_t = est.t_s
             h = FlightLoop._sonar_height_m(tel_in.latest.get("DISTANCE_SENSOR"))
             flown_h = math.nan if r["sonar_h_m"] is None else r["sonar_h_m"]
-            if flown_h == flown_h or h == h:
+            if r["u_x"] is not None and (flown_h == flown_h or h == h):
                 sonar_err.append(abs(flown_h - h) if flown_h == flown_h and h == h else math.inf)
+            if inputs == "table" and r["u_x"] is not None:
+                h = flown_h                  # the height the flight's law was given
             if law == "climb":
                 u, ctrl = climb(ctrl, est.w_ned, dt, mass, gains, sat, h, mission.takeoff_height_m)
             else:
@@ -292,6 +308,7 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     wall = time.perf_counter() - start
     summary = _summarise(out, rec, wall, att_err, sonar_err, cut_at, gains != flown_gains,
                          flow != flown_flow)
+    summary["inputs"] = inputs
     if telemetry is not None and hasattr(telemetry, "status_text"):
         for t, sev, text in tel_in.statustexts():
             if t == t:
@@ -443,7 +460,8 @@ def format_summary(s: dict, problems: list) -> str:
              f"  steps {s['steps']}, flight span {s['flight_span_s']} s, replay "
              f"{s['replay_wall_s']} s ({s['speed_vs_real_time']}x real time)",
              f"  changed: gains {'yes' if s['gains_changed'] else 'no'}, flow options "
-             f"{'yes' if s['flow_options_changed'] else 'no'}",
+             f"{'yes' if s['flow_options_changed'] else 'no'}; attitude and sonar from the "
+             f"{s['inputs']}",
              f"  setpoints: flown {s['setpoints_flown']}, replayed {s['setpoints_replayed']}, "
              f"compared {s['setpoints_compared']}: identical {s['identical']}, differ "
              f"{s['differ']}"]
@@ -466,7 +484,7 @@ def format_summary(s: dict, problems: list) -> str:
         lines.append(f"  {s['replay_only']} steps have a setpoint in the replay but had none "
                      f"in flight (the flown flow was invalid there)")
     a, b = s["input_attitude_max_diff_deg"], s["input_sonar_max_diff_m"]
-    lines.append(f"  inputs rebuilt from the tlog vs recorded: attitude max "
+    lines.append(f"  tlog-rebuilt inputs vs the table's: attitude max "
                  f"{'-' if a is None else f'{a:.3g}'} deg, sonar max "
                  f"{'-' if b is None else f'{b:.3g}'} m")
     lines += [f"  note: {p}" for p in problems]
@@ -497,7 +515,7 @@ def main(args) -> int:
             parse_target(args.rerun)
             camera = from_dict(rec_meta["camera"], CameraParams, source="meta.json")
             tel = RerunTelemetry(args.rerun, application_id="flowland-replay", camera=camera)
-        result = replay(args.folder, gains=gains, flow=flow, telemetry=tel)
+        result = replay(args.folder, gains=gains, flow=flow, telemetry=tel, inputs=args.inputs)
     except (RecordingError, ValueError, OSError, KeyError) as exc:
         msg = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
         print(f"groundstation replay: {msg}", file=sys.stderr)
@@ -522,6 +540,9 @@ def add_arguments(p) -> None:
                    help="FlowParams TOML: flow pipeline options over the flown ones")
     p.add_argument("--flow-set", action="append", default=[], metavar="KEY=VALUE",
                    help="one flow pipeline option, e.g. estimator=\"cap\" or min_inliers=60")
+    p.add_argument("--inputs", default="auto", choices=INPUTS,
+                   help="attitude and sonar from the tlog (rebuilt), the table (as the flight "
+                        "had them) or auto: tlog for lockstep recordings, table otherwise")
     p.add_argument("--rerun", default=None, metavar="spawn|connect[:ADDR]|save:PATH.rrd",
                    help="draw the replay into the Rerun view")
     p.add_argument("--out", default=None, metavar="FILE.csv",

@@ -95,6 +95,12 @@ def test_replay_with_the_flown_gains_is_identical(flight):
     assert s["input_attitude_max_diff_deg"] == 0.0 and s["input_sonar_max_diff_m"] == 0.0
     assert s["cut_at_step"] is None and res.problems == []
     assert s["speed_vs_real_time"] > 0                       # measured, not asserted on
+    assert s["inputs"] == "tlog"                               # a lockstep recording
+    # the inputs as the table recorded them give the same setpoints
+    table = replay(folder, inputs="table").summary
+    assert table["inputs"] == "table" and table["identical"] == s["setpoints_compared"]
+    with pytest.raises(ValueError, match="inputs must be one of"):
+        replay(folder, inputs="guess")
 
 
 def test_replay_with_other_gains_reports_the_difference(flight, tmp_path):
