@@ -187,6 +187,7 @@ def main(argv=None) -> int:
                    steps_without_frame=last["steps_without_frame"],
                    video_seq_gaps=last["video_seq_gaps"], link_lost_packets=last["lost"],
                    rtt_ms=last["rtt_ms"])
+        out["mission_log"] = list(loop.state.log)[-8:]
     out["emulator_overruns"] = emu_summary.get("overruns")
     out["emulator_ticks"] = emu_summary.get("ticks")
     out["hovered"] = bool(rows) and rows[-1]["phase"] == Phase.HOVER.value

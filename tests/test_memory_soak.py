@@ -1,0 +1,209 @@
+"""Memory stays flat over a flight of any length (issue 18), in process.
+
+Ground station: thousands of frames through the flight loop's per-frame
+bookkeeping (observation, mission, commands, the flight log) with the real
+:class:`VehicleClient` (reader thread, link statistics, TIMESYNC, attitude
+buffer, latest messages) over a fake link whose vehicle answers on a stepped
+clock.  The flow pipeline is a stub (its work per frame keeps nothing).
+
+Emulator: thousands of 100 Hz ticks of the firmware with its MAVLink endpoint
+and the latency log the emulator drains it with, taking 25 Hz setpoints in
+GUIDED_NOGPS, TIMESYNC and stream requests.
+
+Each runs past its rings' sizes (warm-up), then ``tracemalloc`` counts what
+is still allocated after as many frames or ticks again: a record kept per
+frame (the old flight log: a dict of ~0.2 kB a frame, ~0.6 MB here) fails
+the bound by far.
+"""
+import queue
+import threading
+import tracemalloc
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from firmware_sim import configs
+from firmware_sim.firmware.endpoint import Endpoint
+from firmware_sim.firmware.param_table import ParamStore
+from firmware_sim.latency import LatencyLog
+from firmware_sim.sitl import PilotInput, Sitl
+from flightmath.mavlink_codec import make_codec, mavlink as M
+from groundstation.control.flow_control import FlowGains
+from groundstation.flight import FLIGHT_LOG_ROWS, FlightLoop
+from groundstation.link.client import VehicleClient
+from groundstation.mission import MissionParams
+from groundstation.video.sources import Frame
+
+pytestmark = pytest.mark.slow
+
+BOUND_BYTES = 64 * 1024      # still allocated after the second stretch, less what the first left
+
+
+def _growth(run, warmup: int, n: int) -> int:
+    """Bytes tracemalloc sees still allocated after ``n`` more steps past ``warmup``.
+
+    Traced from the start: a ring filled before tracing began would count the
+    rows it takes in and not the ones it lets go, so ``warmup`` must exceed
+    every ring's size (and lets lazily built state and allocator caches settle)."""
+    tracemalloc.start(1)
+    try:
+        run(warmup)
+        before = tracemalloc.get_traced_memory()[0]
+        run(n)
+        return tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+
+
+class SteppedClock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+class FakeLink:
+    """A transport: what the test writes is what the client reads; what the client writes is kept
+    until the fake vehicle reads it."""
+
+    def __init__(self):
+        self.rx: queue.SimpleQueue = queue.SimpleQueue()
+        self.tx = bytearray()
+        self.lock = threading.Lock()
+
+    def read(self, n, timeout_s):
+        try:
+            return self.rx.get(timeout=timeout_s)
+        except queue.Empty:
+            return b""
+
+    def write(self, buf):
+        with self.lock:
+            self.tx += buf
+
+    def take_tx(self) -> bytes:
+        with self.lock:
+            out, self.tx = bytes(self.tx), bytearray()
+        return out
+
+    def close(self):
+        pass
+
+
+class FakeVehicle:
+    """Heartbeat 1 Hz, attitude 50 Hz, sonar 25 Hz, and TIMESYNC answers; vehicle time is host
+    time + 100 s."""
+
+    OFFSET_S = 100.0
+
+    def __init__(self, link: FakeLink, clock: SteppedClock):
+        self.link, self.clock = link, clock
+        self.codec = make_codec(1, 1)
+        self.gcs_parser = make_codec(1, 1)
+        self.sent = 0
+        self.k = 0
+
+    def frame(self) -> None:
+        t_v = self.clock() + self.OFFSET_S
+        out = bytearray()
+        if self.k % 25 == 0:
+            out += self.codec.encode(M.MAVLink_heartbeat_message(
+                M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 20, M.MAV_STATE_ACTIVE, 3))
+        for dt in (-0.02, 0.0):
+            out += self.codec.encode(M.MAVLink_attitude_quaternion_message(
+                int(round((t_v + dt) * 1e3)), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        out += self.codec.encode(M.MAVLink_distance_sensor_message(
+            int(t_v * 1e3), 20, 700, 100, 0, 0, 25, 0))
+        for m in self.gcs_parser.parse_buffer(self.link.take_tx()) or []:
+            if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                out += self.codec.encode(M.MAVLink_timesync_message(int(t_v * 1e9), m.ts1))
+        self.k += 1
+        self.sent += len(out)
+        self.link.rx.put(bytes(out))
+
+
+class StubPipeline:
+    def process(self, image, t_s, q):
+        return SimpleNamespace(valid=False, reason="stub", t_s=t_s, w_ned=np.zeros(3))
+
+
+class FakeSource:
+    def __init__(self, clock):
+        self.clock, self.seq = clock, 0
+        self.image = np.zeros((8, 8), np.uint8)
+
+    def read(self, timeout_s=None):
+        self.seq += 1
+        t = self.clock()
+        return Frame(self.image, t, self.seq, t + FakeVehicle.OFFSET_S - 0.01)
+
+
+def test_ground_station_per_frame_bookkeeping_stops_growing():
+    clock, link = SteppedClock(), FakeLink()
+    vehicle_side = FakeVehicle(link, clock)
+    client = VehicleClient(transport=link, clock=clock, ticker=False)
+    try:
+        loop = FlightLoop(client, FakeSource(clock), StubPipeline(), configs.load_vehicle(), FlowGains(),
+                          MissionParams(mission="hover"), lockstep=True)
+
+        def run(n):
+            for _ in range(n):
+                clock.t += 0.04
+                vehicle_side.frame()
+                client.wait_rx_bytes(vehicle_side.sent)
+                assert loop.step()
+
+        grown = _growth(run, warmup=FLIGHT_LOG_ROWS + 500, n=3000)
+    finally:
+        client.close()
+    assert client.timesync_synced and client.attitude_at_vehicle_s(clock() + 99.99) is not None
+    assert loop.log.steps == loop.log.frames == FLIGHT_LOG_ROWS + 500 + 3000
+    assert len(loop.log.rows) == FLIGHT_LOG_ROWS
+    assert grown < BOUND_BYTES, f"{grown} B kept over 3000 frames ({grown / 3000:.0f} B a frame)"
+
+
+def test_firmware_with_endpoint_ticks_stop_growing():
+    vehicle, fw, world, sensors = (configs.load_vehicle(), configs.load_firmware(),
+                                   configs.load_world(), configs.load_sensors())
+    sitl = Sitl(vehicle, fw, world, sensors, seed=3)
+    store = ParamStore.open(fw, None)
+    sitl.firmware.update_params(store.params)
+    ep = Endpoint(sitl.firmware, store)
+    sitl.attach_endpoint(ep)
+    latency = LatencyLog(ep, window=256)       # fills in 1024 ticks
+    gcs = make_codec(255, 190)
+    pilot = PilotInput(mode_switch=-1.0)
+    guided = gcs.encode(M.MAVLink_command_long_message(       # as the ground station, until it holds
+        1, 1, M.MAV_CMD_DO_SET_MODE, 0, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20, 0, 0, 0, 0, 0))
+    pending = []
+    applied = []
+
+    def run(n):
+        for _ in range(n):
+            k = sitl.firmware.tick_count
+            if k % 100 == 0:
+                pending.append(gcs.encode(M.MAVLink_heartbeat_message(
+                    M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)))
+                if sitl.firmware.mode != 20:
+                    pending.append(guided)
+            if k % 50 == 0:
+                pending.append(gcs.encode(M.MAVLink_timesync_message(0, k * 10**7)))
+            if k % 1000 == 0:
+                pending.append(gcs.encode(M.MAVLink_request_data_stream_message(1, 1, 0, 50, 1)))
+            if k % 4 == 0:
+                latency.captured(sitl.world.t_s)
+                pending.append(gcs.encode(M.MAVLink_set_attitude_target_message(
+                    int(round(sitl.world.t_s * 1e3)), 1, 1, 0b111, [1.0, 0.0, 0.0, 0.0],
+                    0, 0, 0, 0.0)))
+            data = b"".join(pending)
+            pending.clear()
+            out = sitl.step(pilot, data)
+            gcs.parse_buffer(out)                  # the ground side reads and keeps nothing
+            latency.after_tick()
+        applied.append(latency.count)
+
+    grown = _growth(run, warmup=1500, n=3000)
+    assert applied[-1] - applied[0] >= 100      # setpoints went through the endpoint's log
+    assert grown < BOUND_BYTES, f"{grown} B kept over 3000 ticks ({grown / 3000:.0f} B a tick)"
