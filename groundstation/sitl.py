@@ -12,11 +12,13 @@ emulator flies in) and ``mission.toml`` (:class:`groundstation.mission.MissionPa
 from __future__ import annotations
 
 import json
+import math
 import queue
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -43,8 +45,18 @@ from .warmup import warm_up
 CONFIGS = flowland_configs.DIR
 
 
+TRUTH_NAMES = ("TRUTH_POS", "TRUTH_VEL", "TRUTH_DECK", "TRUTH_DCEN", "ATT")   # a complete row
+TRUTH_PENDING_KEPT = 64     # rows still being filled (their datagram cut short) kept at most
+
+
 class TruthRecorder:
-    """The emulator's ground truth, keyed by sim time (s)."""
+    """The emulator's ground truth, keyed by sim time (s).
+
+    A flight of any length: each complete row streams at once to an anonymous
+    temporary file (16 float64: time_usec and the five 3-vectors of
+    ``TRUTH_NAMES``), so memory holds only the rows still being filled (at
+    most ``TRUTH_PENDING_KEPT``) and the newest complete one; :meth:`table`
+    reads the file back (sorted by time, the last copy of a time kept)."""
 
     def __init__(self):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -54,9 +66,12 @@ class TruthRecorder:
         self.sock.settimeout(0.2)
         self.port = self.sock.getsockname()[1]
         self._codec = make_codec(255, 199)
-        self.rows: dict[int, dict] = {}
+        self.rows: dict[int, dict] = {}     # time_usec -> the row being filled
         self._att = None
-        self._latest: int | None = None     # time_usec of the newest complete row
+        self._latest: tuple[int, dict] | None = None    # the newest complete row
+        self._file = tempfile.TemporaryFile()
+        self._file_lock = threading.Lock()
+        self.complete_rows = 0
         self._stop = False
         self.datagrams = 0                  # one per TruthPublisher.publish
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -79,7 +94,18 @@ class TruthRecorder:
                     if "ATT" not in row and self._att is not None:
                         row["ATT"] = self._att
                     if len(row) >= 5:
-                        self._latest = m.time_usec
+                        self._complete(m.time_usec, self.rows.pop(m.time_usec))
+                    while len(self.rows) > TRUTH_PENDING_KEPT:
+                        self.rows.pop(next(iter(self.rows)))     # the oldest, never completed
+
+    def _complete(self, t_usec: int, row: dict) -> None:
+        values = [float(t_usec)]
+        for name in TRUTH_NAMES:
+            values.extend(row.get(name, (math.nan,) * 3))
+        with self._file_lock:
+            self._file.write(np.array(values, dtype=np.float64).tobytes())
+            self.complete_rows += 1
+        self._latest = (t_usec, row)
 
     def wait_rows(self, sent: int, timeout_s: float) -> bool:
         """Wait until ``sent`` datagrams have arrived (the emulator's count)."""
@@ -90,19 +116,26 @@ class TruthRecorder:
 
     def latest(self) -> dict | None:
         """The newest complete truth row (for live telemetry), or None."""
-        key = self._latest
-        return None if key is None else dict(self.rows[key], t=key * 1e-6)
+        latest = self._latest
+        return None if latest is None else dict(latest[1], t=latest[0] * 1e-6)
 
     def table(self) -> dict[str, np.ndarray]:
-        keys = sorted(k for k, v in self.rows.items() if len(v) >= 5)   # complete rows
-        t = np.array(keys, dtype=float) * 1e-6
-        get = lambda name: np.array([self.rows[k][name] for k in keys], float).reshape(-1, 3)  # noqa: E731
-        out = {"t": t, "pos": get("TRUTH_POS"), "vel": get("TRUTH_VEL"), "deck": get("TRUTH_DECK"),
-               "centre": get("TRUTH_DCEN")}
-        out["att"] = np.array([self.rows[k]["ATT"] for k in keys]).reshape(-1, 3)
-        return out
+        with self._file_lock:
+            self._file.flush()
+            self._file.seek(0)
+            data = np.frombuffer(self._file.read(), dtype=np.float64).reshape(-1, 16)
+            self._file.seek(0, 2)
+        order = np.argsort(data[:, 0], kind="stable")
+        data = data[order]
+        if len(data):       # a time twice: the last copy, as a dict keyed by time would hold
+            data = data[np.append(data[1:, 0] != data[:-1, 0], True)]
+        t = np.array(data[:, 0], dtype=float) * 1e-6
+        col = {name: np.ascontiguousarray(data[:, 1 + 3 * i:4 + 3 * i]) for i, name in enumerate(TRUTH_NAMES)}
+        return {"t": t, "pos": col["TRUTH_POS"], "vel": col["TRUTH_VEL"], "deck": col["TRUTH_DECK"],
+                "centre": col["TRUTH_DCEN"], "att": col["ATT"]}
 
     def close(self):
+        """Stop receiving; :meth:`table` still reads what arrived (the file goes with the object)."""
         self._stop = True
         self._thread.join(1)
         self.sock.close()

@@ -207,3 +207,41 @@ def test_firmware_with_endpoint_ticks_stop_growing():
     grown = _growth(run, warmup=1500, n=3000)
     assert applied[-1] - applied[0] >= 100      # setpoints went through the endpoint's log
     assert grown < BOUND_BYTES, f"{grown} B kept over 3000 ticks ({grown / 3000:.0f} B a tick)"
+
+
+def test_truth_recorder_streams_complete_rows_and_keeps_none_in_memory():
+    import socket
+
+    from groundstation.sitl import TRUTH_PENDING_KEPT, TruthRecorder
+    rec = TruthRecorder()
+    codec = make_codec(1, 25)
+    rng = np.random.default_rng(5)
+    sent = {}
+    order = list(range(600)) + [7]          # time 7 again: the last copy is the one kept
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for n, k in enumerate(order):
+            v = np.float32(rng.normal(size=(5, 3))).astype(float)
+            t_us = 10_000 * (k + 1)
+            sent[t_us] = v
+            att = codec.encode(M.MAVLink_sim_state_message(1, 0, 0, 0, *v[4], *[0.0] * 14))
+            vecs = b"".join(codec.encode(M.MAVLink_debug_vect_message(name.encode(), t_us, *v[i]))
+                            for i, name in enumerate(("TRUTH_POS", "TRUTH_VEL", "TRUTH_DECK", "TRUTH_DCEN")))
+            tx.sendto(att + vecs, ("127.0.0.1", rec.port))
+            if n % 100 == 99:
+                assert rec.wait_rows(n + 1, timeout_s=30.0)
+        # a datagram cut short: a row that never completes, and never piles up
+        for k in range(3 * TRUTH_PENDING_KEPT):
+            tx.sendto(codec.encode(M.MAVLink_debug_vect_message(b"TRUTH_POS", 10**9 + k, 0, 0, 0)),
+                      ("127.0.0.1", rec.port))
+        assert rec.wait_rows(len(order) + 3 * TRUTH_PENDING_KEPT, timeout_s=30.0)
+    finally:
+        tx.close()
+        rec.close()
+    assert len(rec.rows) <= TRUTH_PENDING_KEPT and rec.complete_rows == len(order)
+    table = rec.table()
+    keys = sorted(sent)
+    assert np.array_equal(table["t"], np.array(keys, dtype=float) * 1e-6)
+    for i, name in enumerate(("pos", "vel", "deck", "centre", "att")):
+        assert np.array_equal(table[name], np.array([sent[k][i] for k in keys]))
+    assert rec.latest()["t"] == 10_000 * 8 * 1e-6 and rec.latest()["TRUTH_POS"] == tuple(sent[80_000][0])
