@@ -220,6 +220,7 @@ def _messages(draw):
 _hyp_rig = None
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(_messages())

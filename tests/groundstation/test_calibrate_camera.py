@@ -270,6 +270,7 @@ def test_the_thesis_distortion_is_monotonic_over_the_image():
     assert 0.6 < r_max < 0.7                             # corner at ~0.65: strong barrel
 
 
+@pytest.mark.slow
 def test_the_renderer_puts_the_corners_where_the_model_says(views):
     """The oracle's own check: corners found in a rendered view sit on the projected truth."""
     pattern = Pattern(COLS, ROWS, SQUARE)
@@ -282,6 +283,7 @@ def test_the_renderer_puts_the_corners_where_the_model_says(views):
     assert max(errs) < 0.25, errs
 
 
+@pytest.mark.slow
 def test_calibration_recovers_the_thesis_camera(tmp_path, views, capsys):
     images = [img for img, _ in views]
     blurred = cv2.GaussianBlur(images[0], (0, 0), 2.5)
@@ -319,6 +321,7 @@ def test_calibration_recovers_the_thesis_camera(tmp_path, views, capsys):
           file=sys.stderr)
 
 
+@pytest.mark.slow
 def test_a_video_file_works_and_its_repeated_frames_are_near_duplicates(tmp_path, views):
     """A video holds each pose for many frames; only the first of each is kept."""
     path = tmp_path / "board.avi"
@@ -344,6 +347,7 @@ def test_a_video_file_works_and_its_repeated_frames_are_near_duplicates(tmp_path
     assert "31 frames: 11 views kept, 0 blurred, 20 near-duplicate" in out.read_text()
 
 
+@pytest.mark.slow
 def test_too_few_views_is_an_error_that_writes_nothing(tmp_path, views):
     folder = tmp_path / "few"
     write_folder(folder, [img for img, _ in views[:4]] + [views[0][0]])
@@ -387,6 +391,7 @@ def test_a_source_that_cannot_be_opened_is_named(tmp_path):
         calcam.main(parse("--video", str(tmp_path), "--square", "-1"))
 
 
+@pytest.mark.slow
 def test_the_frame_size_is_the_sources_and_width_height_only_check_it(tmp_path, views):
     """A folder says its size; --width/--height that disagree, or an image of another size
     among the others, are errors naming the sizes and the file."""
@@ -415,6 +420,7 @@ def test_the_frame_size_is_the_sources_and_width_height_only_check_it(tmp_path, 
         calcam.main(parse("--video", str(empty)))
 
 
+@pytest.mark.slow
 def test_the_selector_keeps_sharp_new_views_only(views):
     """Blur is judged before novelty: a blurred copy of a kept view counts as blurred."""
     sel = ViewSelector(Pattern(COLS, ROWS, SQUARE))
@@ -429,6 +435,7 @@ def test_the_selector_keeps_sharp_new_views_only(views):
     assert [v.seq for v in sel.views] == [0, 3]
 
 
+@pytest.mark.slow
 def test_the_groundstation_command_line_runs_it(tmp_path, views):
     """End to end through ``groundstation calibrate camera`` (the CLI's wiring)."""
     folder = tmp_path / "frames"

@@ -106,6 +106,7 @@ def test_too_few_samples_is_refused():
         mag.fit(m, FIELD)
 
 
+@pytest.mark.slow
 def test_degenerate_fit_is_refused():
     """Turned about one axis only: the readings trace a circle, which fits any
     ellipsoid through it.  Even with the coverage check off, the fit says so."""
@@ -145,6 +146,7 @@ def table33_csv(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_cli_writes_a_firmware_config_the_firmware_loads(table33_csv, tmp_path, capsys):
     from firmware_sim import configs
     out, png = tmp_path / "fw.toml", tmp_path / "mag.png"
@@ -307,6 +309,7 @@ def _fly(firmware_toml, seed=5, yaw0_deg=50.0):
     return np.abs(mag_err), np.abs(yaw_err[-50:])
 
 
+@pytest.mark.slow
 def test_firmware_flies_with_the_written_calibration(tumble_session):
     """The TOML the tool wrote, flown: the emulated magnetometer's distortion is
     gone (heading from the corrected field within a few degrees, the residual

@@ -101,6 +101,7 @@ def run_tool(folder: Path, tmp_path: Path, capsys, *extra) -> tuple[CameraParams
     return load(out, CameraParams), verdicts, rms
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SETS))
 def test_the_tool_calibrates_real_cameras_as_plain_opencv_does(name, tmp_path, capsys):
     folder = SETS[name]
@@ -154,6 +155,7 @@ def test_opencv_left_camera_agrees_with_the_published_calibration(tmp_path, caps
     assert abs(cam.cx_px - p["cx"]) < 3 and abs(cam.cy_px - p["cy"]) < 3
 
 
+@pytest.mark.slow
 def test_udacity_reasons_are_the_photos_own(tmp_path, capsys):
     """Boards cut off by the image edge are partial; the one the classic detector misses is
     found by the sector-based one; the steep close view is blurred."""
