@@ -36,8 +36,10 @@ The recorder never stops a flight: if the disk fails it says so once on stderr, 
 what it could not write (``dropped``) and goes on.
 
 Cost: PNG (zlib level 1) of a 640x480 grey frame is 8-25 ms of the writer thread (cv2
-releases the GIL); a textured SITL frame is ~230 kB, a recording ~5.7 MB a second of
-flight (see the report for a measured size).
+releases the GIL).  Measured on SITL's textured frames: 106 kB a frame, 2.6 MB a second
+of flight, ~160 MB a minute (the table 1.1 MB and the tlog 0.33 MB of it); a real camera's
+sensor noise compresses worse.  ``image_encoding="raw"`` stores the pixels as they are
+(307 kB a frame, 460 MB a minute) for no encoding cost.
 """
 from __future__ import annotations
 
@@ -449,6 +451,15 @@ class Recording:
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         return img
+
+    def payload(self, seq: int) -> tuple[int, bytes]:
+        """``(encoding, bytes)`` of frame ``seq`` as stored (a camera's JPEG as it came)."""
+        if seq not in self.frame_index:
+            raise RecordingError(f"{self.folder / FRAMES}: no frame with seq {seq}")
+        offset, fields = self.frame_index[seq]
+        with open(self.folder / FRAMES, "rb") as f:
+            f.seek(offset + FRAME_HEADER.size)
+            return fields[5], f.read(fields[-1])
 
     def column(self, name: str, rows=None) -> np.ndarray:
         """One numeric column as floats (NaN where empty)."""

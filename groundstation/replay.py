@@ -40,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 
-from flightmath import quaternion as quat
 from flightmath.camera import CameraParams
 from flightmath.mavlink_codec import make_codec
 from flightmath.params import from_dict, load
@@ -152,6 +151,31 @@ class RecordedTelemetry:
         return out
 
 
+class _Prefetch:
+    """The recording's frames decoded one ahead on a worker thread (cv2 lets go of the GIL
+    while it decodes), so decoding overlaps the pipeline's tracking."""
+
+    def __init__(self, rec: Recording, seqs):
+        from concurrent.futures import ThreadPoolExecutor
+        self.rec, self.seqs = rec, list(seqs)
+        self.pool = ThreadPoolExecutor(1)
+        self.pending: dict = {}
+        self.i = 0
+
+    def get(self, seq):
+        while self.i < len(self.seqs) and len(self.pending) < 2:
+            s = self.seqs[self.i]
+            self.pending[s] = self.pool.submit(self.rec.image, s)
+            self.i += 1
+        fut = self.pending.pop(seq, None)
+        if fut is None:                    # not in the planned order: decode it here
+            return self.rec.image(seq)
+        return fut.result()
+
+    def close(self):
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 class _FlowAttitude:
     """The state :meth:`FlightLoop._flow_attitude` keeps, so the replay runs that very code."""
 
@@ -243,16 +267,40 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     max_tilt = math.radians(float(m["max_tilt_deg"]))
     mass = vehicle.mass_kg
     t_min, t_max = 0.1 * mass * 9.81, 0.9 * vehicle.max_collective_thrust_n
+    att_err = []          # reconstruction check: rebuilt vs recorded attitude to the pipeline
+    sonar_err = []
+    wanted = [r["frame_seq"] for r in rec.rows if r["frame_seq"] is not None
+              and (r["pipeline"] or telemetry is not None)]
+    frames = _Prefetch(rec, wanted)
+    try:
+        out, cut_at = _steps(rec, tel_in, frames, pipeline, flow_att, lag, max_tilt, mass, t_min,
+                             t_max, gains, mission, vehicle, telemetry, inputs, problems,
+                             att_err, sonar_err)
+    finally:
+        frames.close()
+    wall = time.perf_counter() - start
+    summary = _summarise(out, rec, wall, att_err, sonar_err, cut_at, gains != flown_gains,
+                         flow != flown_flow)
+    summary["inputs"] = inputs
+    if telemetry is not None and hasattr(telemetry, "status_text"):
+        for t, sev, text in tel_in.statustexts():
+            if t == t:
+                telemetry.status_text(t, sev, text)
+    return ReplayResult(out, summary, problems)
+
+
+def _steps(rec, tel_in, frames, pipeline, flow_att, lag, max_tilt, mass, t_min, t_max, gains,
+           mission, vehicle, telemetry, inputs, problems, att_err, sonar_err):
+    """The flight loop's per-frame work again, step by step (see :func:`replay`)."""
     ctrl = FlowControlState(np.zeros(3))
     sat = (False, False, False)
     last_flow_t = None
     odo, odo_h0 = None, math.nan
     prev_law = None
     out = []
-    att_err = []          # reconstruction check: replayed vs recorded attitude to the pipeline
-    sonar_err = []
     cut_at = None
     for r in rec.rows:
+        image = None
         if not tel_in.available(r["n_rx"]):
             cut_at = r["step"]
             problems.append(f"{rec.tlog_path}: ends before step {r['step']} (it needs "
@@ -273,7 +321,10 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
             flow_att._q_flow, flow_att._t_flow = q_flow, r["t_frame_s"]
             if q_rebuilt is not None:
                 att_err.append(_angle_deg(q_rebuilt, recorded_q))
-            est = pipeline.process(rec.image(r["frame_seq"]), r["t_frame_s"], q_flow)
+            image = frames.get(r["frame_seq"])
+            est = pipeline.process(image, r["t_frame_s"], q_flow)
+        elif r["frame_seq"] is not None and telemetry is not None:
+            image = frames.get(r["frame_seq"])
         law = r["law"]
         if law is not None and prev_law is None:
             ctrl = FlowControlState(np.zeros(3))            # as FlightLoop._execute("flow")
@@ -304,16 +355,8 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
         row = _compare(r, est, u, sp, ctrl, gains, law, h, odo, odo_h0)
         out.append(row)
         if telemetry is not None:
-            _draw(telemetry, r, row, rec, est, vehicle)
-    wall = time.perf_counter() - start
-    summary = _summarise(out, rec, wall, att_err, sonar_err, cut_at, gains != flown_gains,
-                         flow != flown_flow)
-    summary["inputs"] = inputs
-    if telemetry is not None and hasattr(telemetry, "status_text"):
-        for t, sev, text in tel_in.statustexts():
-            if t == t:
-                telemetry.status_text(t, sev, text)
-    return ReplayResult(out, summary, problems)
+            _draw(telemetry, r, row, image if r["frame_seq"] is not None else None, est)
+    return out, cut_at
 
 
 def _compare(r, est, u, sp, ctrl, gains, law, h, odo, odo_h0) -> dict:
@@ -393,15 +436,14 @@ def _summarise(rows, rec, wall_s, att_err, sonar_err, cut_at, gains_changed, flo
     }
 
 
-def _draw(tel, r, row, rec, est, vehicle) -> None:
+def _draw(tel, r, row, image, est) -> None:
     """The replay into the same Rerun view as a live flight."""
     t = row["t_s"] if row["t_s"] is not None else r["frame_t_vehicle_s"]
     if t is None:
         return
     tel.phase(t, r["phase"])
-    if r["frame_seq"] is not None:
-        tel.frame(t, rec.image(r["frame_seq"]), getattr(est, "points_px", None),
-                  getattr(est, "next_points_px", None))
+    if image is not None:
+        tel.frame(t, image, getattr(est, "points_px", None), getattr(est, "next_points_px", None))
     if est is not None:
         tel.flow(t, est.w_ned, est.valid, est.n_inliers, est.residual_rms_px)
     if row["replay_u"] is not None:

@@ -172,3 +172,28 @@ def test_the_folder_must_be_new_or_empty(tmp_path):
     with pytest.raises(ValueError, match="not a folder"):
         check_folder(tmp_path / "file")
     assert check_folder(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+
+
+def test_a_camera_frame_without_vehicle_time_and_jpeg_bytes_as_they_came(tmp_path):
+    """A USB camera's frame: no vehicle time; a source that keeps the camera's JPEG bytes
+    (``frame.encoded``) has them stored untouched, not re-encoded."""
+    import cv2
+    from groundstation.record import ENC_JPEG, NO_VEHICLE_TIME
+    rng = np.random.default_rng(8)
+    loop = _loop()
+    rec = FlightRecorder(tmp_path / "usb")
+    rec.attach(loop)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (48, 64), dtype=np.uint8), (5, 5), 2)
+    ok, jpeg = cv2.imencode(".jpg", img)
+    frame = SimpleNamespace(image=cv2.imdecode(jpeg, cv2.IMREAD_GRAYSCALE), t_host_s=3.5, seq=7,
+                            t_vehicle_s=None, encoded=jpeg.tobytes())
+    loop.recorder.step(loop, frame, None, None, None, {"t": 3.5, "phase": "CONNECT"})
+    loop.recorder.step(loop, Frame(img, 3.54, 8, None), None, None, None,
+                       {"t": 3.54, "phase": "CONNECT"})
+    rec.close()
+    r = open_recording(tmp_path / "usb")
+    assert r.rows[0]["frame_t_vehicle_s"] is None and r.rows[0]["frame_t_host_s"] == 3.5
+    assert r.frame_index[7][1][3] == NO_VEHICLE_TIME
+    assert r.payload(7) == (ENC_JPEG, jpeg.tobytes())                     # byte for byte
+    assert np.array_equal(r.image(7), frame.image)
+    assert np.array_equal(r.image(8), img)
