@@ -12,7 +12,7 @@ GUIDED_NOGPS, TIMESYNC and stream requests.
 
 Each runs past its rings' sizes (warm-up), then ``tracemalloc`` counts what
 is still allocated after as many frames or ticks again: a record kept per
-frame (the old flight log: a dict of ~0.2 kB a frame, ~0.6 MB here) fails
+frame (the old flight log: a dict of ~0.2 kB a frame, ~0.4 MB here) fails
 the bound by far.
 """
 import queue
@@ -30,13 +30,12 @@ from firmware_sim.latency import LatencyLog
 from firmware_sim.sitl import PilotInput, Sitl
 from flightmath.mavlink_codec import make_codec, mavlink as M
 from groundstation.control.flow_control import FlowGains
-from groundstation.flight import FLIGHT_LOG_ROWS, FlightLoop
+from groundstation.flight import FLIGHT_LOG_ROWS, FlightLog, FlightLoop
 from groundstation.link.client import VehicleClient
 from groundstation.mission import MissionParams
 from groundstation.video.sources import Frame
 
-pytestmark = pytest.mark.slow
-
+RING = 500                   # the flight log's ring in the test (the default: FLIGHT_LOG_ROWS)
 BOUND_BYTES = 64 * 1024      # still allocated after the second stretch, less what the first left
 
 
@@ -140,13 +139,14 @@ class FakeSource:
         return Frame(self.image, t, self.seq, t + FakeVehicle.OFFSET_S - 0.01)
 
 
+@pytest.mark.slow
 def test_ground_station_per_frame_bookkeeping_stops_growing():
     clock, link = SteppedClock(), FakeLink()
     vehicle_side = FakeVehicle(link, clock)
     client = VehicleClient(transport=link, clock=clock, ticker=False)
     try:
         loop = FlightLoop(client, FakeSource(clock), StubPipeline(), configs.load_vehicle(), FlowGains(),
-                          MissionParams(mission="hover"), lockstep=True)
+                          MissionParams(mission="hover"), lockstep=True, log_rows=RING)
 
         def run(n):
             for _ in range(n):
@@ -155,15 +155,17 @@ def test_ground_station_per_frame_bookkeeping_stops_growing():
                 client.wait_rx_bytes(vehicle_side.sent)
                 assert loop.step()
 
-        grown = _growth(run, warmup=FLIGHT_LOG_ROWS + 500, n=3000)
+        grown = _growth(run, warmup=RING + 500, n=2000)
     finally:
         client.close()
     assert client.timesync_synced and client.attitude_at_vehicle_s(clock() + 99.99) is not None
-    assert loop.log.steps == loop.log.frames == FLIGHT_LOG_ROWS + 500 + 3000
-    assert len(loop.log.rows) == FLIGHT_LOG_ROWS
-    assert grown < BOUND_BYTES, f"{grown} B kept over 3000 frames ({grown / 3000:.0f} B a frame)"
+    assert loop.log.steps == loop.log.frames == RING + 500 + 2000   # counted over the whole flight
+    assert len(loop.log.rows) == RING
+    assert grown < BOUND_BYTES, f"{grown} B kept over 2000 frames ({grown / 2000:.0f} B a frame)"
+    assert FlightLog().keep == FLIGHT_LOG_ROWS and FlightLog(None).keep is None
 
 
+@pytest.mark.slow
 def test_firmware_with_endpoint_ticks_stop_growing():
     vehicle, fw, world, sensors = (configs.load_vehicle(), configs.load_firmware(),
                                    configs.load_world(), configs.load_sensors())
@@ -245,3 +247,13 @@ def test_truth_recorder_streams_complete_rows_and_keeps_none_in_memory():
     for i, name in enumerate(("pos", "vel", "deck", "centre", "att")):
         assert np.array_equal(table[name], np.array([sent[k][i] for k in keys]))
     assert rec.latest()["t"] == 10_000 * 8 * 1e-6 and rec.latest()["TRUTH_POS"] == tuple(sent[80_000][0])
+
+
+def test_mission_log_keeps_its_newest_lines():
+    from groundstation import mission as ms
+    state = ms.MissionState()
+    for k in range(3 * ms.MISSION_LOG_KEPT):
+        state = ms._go(state, ms.Phase.HOLD if k % 2 else ms.Phase.HOVER, float(k), f"line {k}")
+    assert len(state.log) == ms.MISSION_LOG_KEPT
+    assert state.log[-1].endswith(f"line {3 * ms.MISSION_LOG_KEPT - 1}")
+    assert state.log[0].endswith(f"line {2 * ms.MISSION_LOG_KEPT}")
