@@ -259,7 +259,7 @@ class Emulator:
                 item = self.lines.get(timeout=min(left, 2.0))
             except queue.Empty:
                 if say is not None and not told:
-                    say("waiting for firmware-sim to compile its kernels (first run only)")
+                    say("waiting for firmware-sim to be ready")
                     told = True
                 continue
             if item is None:
@@ -336,6 +336,9 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     tlog_path = recorder.tlog_path if recorder is not None else None
     forwarder = None
     try:
+        if say is not None:
+            say("starting firmware-sim; compiling kernels on a first run (~30 s), "
+                "loading them from the cache after")
         warm_up(camera)                       # while the emulator warms up too
         ports = emulator.wait_ready(say=say)
         signatures_ready = compiled_signatures()
