@@ -28,15 +28,17 @@ A recording is a folder::
 Nothing waits for the end: a writer thread takes each step's frame and row in order,
 encodes the frame, appends it to ``frames.bin``, appends the row to ``flight.csv`` and
 flushes both to the kernel, so a process killed with SIGKILL loses at most the steps in
-the writer's queue (``queue_frames``, default 8: a third of a second) and the tlog's
-last second (the client flushes it once a second).  A half-written record at the end of
+the writer's queue (``queue_frames``, default 32, a second and a quarter; in practice the
+queue holds 0-2) and the tlog's last second (the client flushes it once a second).  A
+frame that finds two more queued behind it is stored raw instead of PNG (lossless either
+way), so the writer catches up without CPU and the flight loop never waits for it.  A half-written record at the end of
 a file is dropped by the reader and said so in :attr:`Recording.problems`.
 
 The recorder never stops a flight: if the disk fails it says so once on stderr, counts
 what it could not write (``dropped``) and goes on.
 
-Cost: PNG (zlib level 1) of a 640x480 grey frame is 8-25 ms of the writer thread (cv2
-releases the GIL).  Measured on SITL's textured frames: 106 kB a frame, 2.6 MB a second
+Cost: PNG (zlib level 1, RLE) of a 640x480 grey frame is ~13 ms of the writer thread on
+a loaded core (cv2 releases the GIL).  Measured on SITL's textured frames: 106 kB a frame, 2.6 MB a second
 of flight, ~160 MB a minute (the table 1.1 MB and the tlog 0.33 MB of it); a real camera's
 sensor noise compresses worse.  ``image_encoding="raw"`` stores the pixels as they are
 (307 kB a frame, 460 MB a minute) for no encoding cost.
@@ -249,7 +251,7 @@ class FlightRecorder:
     hooks the loop through :func:`step_rows`); ``rec.close()`` at the end."""
 
     def __init__(self, folder, *, image_encoding: str = "png", png_compression: int = 1,
-                 queue_frames: int = 8):
+                 queue_frames: int = 32):
         self.folder = check_folder(folder)
         if image_encoding not in ENCODINGS:
             raise ValueError(f"image_encoding must be one of {sorted(ENCODINGS)}")
@@ -266,7 +268,7 @@ class FlightRecorder:
         self._thread = threading.Thread(target=self._write_loop, name="flight-recorder",
                                         daemon=True)
         self._thread.start()
-        self.rows = self.frames = self.dropped = 0
+        self.rows = self.frames = self.dropped = self.raw_frames = 0
         self.bytes_frames = 0
         self._closed = False
         self._failed: str | None = None
@@ -311,10 +313,16 @@ class FlightRecorder:
 
     # -- the writer thread ---------------------------------------------------------------------
     def _encode(self, image: np.ndarray) -> tuple[int, bytes]:
-        if self.encoding == ENC_PNG:
+        """PNG while the writer keeps up; raw pixels (no CPU) for a frame that finds two
+        more waiting behind it, so a loaded machine never makes the flight loop wait on
+        the recording (the loop blocks only when the queue is full: the disk too slow)."""
+        if self.encoding == ENC_PNG and self._queue.qsize() < 2:
             import cv2
+            # zlib level 1 with the RLE strategy: measured on SITL frames 13 ms and 110 kB a
+            # frame against 21 ms and 120 kB with the default strategy
             ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION,
-                                                   self.png_compression])
+                                                   self.png_compression, cv2.IMWRITE_PNG_STRATEGY,
+                                                   cv2.IMWRITE_PNG_STRATEGY_RLE])
             if ok:
                 return ENC_PNG, buf.tobytes()
         return ENC_RAW, np.ascontiguousarray(image, dtype=np.uint8).tobytes()
@@ -333,6 +341,7 @@ class FlightRecorder:
                     img = frame.image
                     raw = getattr(frame, "encoded", None)    # bytes as the camera sent them
                     enc, payload = (ENC_JPEG, bytes(raw)) if raw is not None else self._encode(img)
+                    self.raw_frames += enc == ENC_RAW and self.encoding != ENC_RAW
                     tv = (NO_VEHICLE_TIME if frame.t_vehicle_s is None
                           else int(round(frame.t_vehicle_s * 1e6)))
                     head = FRAME_HEADER.pack(FRAME_MAGIC, frame.seq & 0xFFFFFFFF,
@@ -399,6 +408,7 @@ class FlightRecorder:
 
     def counts(self) -> dict:
         return {"rows": self.rows, "frames": self.frames, "frame_bytes": self.bytes_frames,
+                "frames_raw_to_keep_up": self.raw_frames,
                 "rx_messages": self._steps.n_rx if self._steps else 0, "dropped": self.dropped, "error": self._failed}
 
     def __enter__(self):
