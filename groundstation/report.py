@@ -313,11 +313,38 @@ def make_report(folder, out=None) -> Path:
     except RecordingError as exc:
         rec.problems.append(str(exc))
     events = [r["event"] for r in rows if r["event"]]
-    _write_html(out, rec, p.made, texts, events, reasons, t, rows)
+    _write_html(out, rec, p.made, texts, events, reasons, t, rows, findings(t, rows, texts))
     return out / "index.html"
 
 
-def _write_html(out, rec, plots, texts, events, reasons, t, rows) -> None:
+def findings(t, rows, texts) -> list[str]:
+    """What a reviewer should look at first: the vehicle out of GUIDED_NOGPS while the
+    mission flew on flow (its setpoints then went nowhere), failsafe texts, late frames."""
+    out = []
+    start = None
+    for ti, r in zip(list(t) + [None], rows + [None]):
+        off = r is not None and r["on_flow"] and r["mode"] not in (None, "GUIDED_NOGPS")
+        if off and start is None:
+            start = (ti, r["mode"], r["phase"])
+        elif not off and start is not None:
+            end = ti if ti is not None else t[-1]
+            if end - start[0] > 1.5:       # heartbeats are 1 Hz: a mode change shows late
+                out.append(f"from {start[0]:.2f} s for {end - start[0]:.1f} s the vehicle was in "
+                           f"{start[1]} while the mission flew {start[2]} on flow: its "
+                           f"attitude setpoints were not being flown")
+            start = None
+    for tt, _, text in texts:
+        if "failsafe" in text.lower():
+            out.append(f"{'' if tt != tt else f'{tt:.2f} s: '}firmware: {text}")
+    lat = np.array([np.nan if r["latency_s"] is None else r["latency_s"] for r in rows])
+    late = np.isfinite(lat) & (lat > 0.2)
+    if late.any():
+        out.append(f"{int(late.sum())} frames reached the loop more than 0.2 s after capture "
+                   f"(worst {np.nanmax(lat):.2f} s): the loop fell behind its camera")
+    return out
+
+
+def _write_html(out, rec, plots, texts, events, reasons, t, rows, found=()) -> None:
     e = html.escape
     meta = rec.meta
     frames = sum(r["frame_seq"] is not None for r in rows)
@@ -341,6 +368,10 @@ def _write_html(out, rec, plots, texts, events, reasons, t, rows) -> None:
              f"<h1>Flight report: {e(rec.folder.name)}</h1><table>"]
     parts += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in facts]
     parts.append("</table>")
+    if found:
+        parts.append("<h2>Look at first</h2><ul>")
+        parts += [f"<li><b>{e(x)}</b></li>" for x in found]
+        parts.append("</ul>")
     if rec.problems:
         parts.append("<h2>Notes on the recording</h2><ul>")
         parts += [f"<li>{e(x)}</li>" for x in rec.problems]

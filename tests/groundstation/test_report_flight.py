@@ -47,3 +47,23 @@ def test_the_report_of_a_sitl_flight(tmp_path, capsys):
 def test_report_on_a_bad_folder_names_it(tmp_path, capsys):
     assert cli_main(["report", str(tmp_path / "nothing")]) == 2
     assert "no such recording folder" in capsys.readouterr().err
+
+
+def test_findings_name_a_vehicle_that_left_guided_while_the_mission_flew_on():
+    """The failure a real-time flight on a loaded machine showed here: a setpoint-timeout
+    failsafe put the vehicle in ALT_HOLD and the mission flew LAND on for a minute."""
+    from groundstation.report import findings
+    t = [0.04 * k for k in range(200)]
+
+    def row(k, mode):
+        return {"on_flow": 20 <= k < 180, "mode": mode, "phase": "LAND", "latency_s": 0.05}
+    brief = [row(k, "ALT_HOLD" if 20 <= k < 45 else "GUIDED_NOGPS") for k in range(200)]
+    assert findings(t, brief, []) == []                      # 1 s: a heartbeat's lag
+    long = [row(k, "ALT_HOLD" if k >= 60 else "GUIDED_NOGPS") for k in range(200)]
+    long[100]["latency_s"] = 0.41
+    found = findings(t, long, [(2.4, 6, "Failsafe: setpoint timeout, level and ALT_HOLD")])
+    assert found[0].startswith("from 2.40 s for 4.8 s the vehicle was in ALT_HOLD while the "
+                               "mission flew LAND")
+    assert found[1] == "2.40 s: firmware: Failsafe: setpoint timeout, level and ALT_HOLD"
+    assert found[2].startswith("1 frames reached the loop more than 0.2 s after capture "
+                               "(worst 0.41 s)")
