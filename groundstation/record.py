@@ -144,7 +144,8 @@ class StepRows:
         self.anchor: bytes | None = None
         self._step = 0
         self._t_flow_seen = None
-        self._log_len = len(loop.state.log)
+        log = loop.state.log
+        self._last_event = log[-1] if log else None    # the mission log keeps its newest lines
         loop.client.add_listener(self._on_message)
         loop.recorder = self
 
@@ -164,6 +165,20 @@ class StepRows:
         r = self.build(loop, frame, est, u, sp, row)
         for sink in self.sinks:
             sink(r, frame)
+
+    def _new_events(self, log) -> tuple:
+        """The mission log's lines since the last step (it is bounded, so by content: the
+        lines after the last one seen; every line carries its time)."""
+        if not log or log[-1] == self._last_event:
+            return ()
+        k = 0
+        if self._last_event is not None:
+            for j in range(len(log) - 1, -1, -1):
+                if log[j] == self._last_event:
+                    k = j + 1
+                    break
+        self._last_event = log[-1]
+        return tuple(log[k:])
 
     def build(self, loop, frame, est, u, sp, row: dict) -> dict:
         from .control.flow_control import height_scale, scheduled_landing_gain
@@ -196,10 +211,9 @@ class StepRows:
         r["on_flow"] = on_flow
         r["resent"] = bool(on_flow and not r["flow_valid"] and sp is None
                            and loop._last_setpoint is not None)
-        log = loop.state.log
-        if len(log) > self._log_len:
-            r["event"] = " | ".join(log[self._log_len:])
-            self._log_len = len(log)
+        new = self._new_events(loop.state.log)
+        if new:
+            r["event"] = " | ".join(new)
         if u is not None and sp is not None:
             h = row.get("sonar_m")
             g = loop.gains

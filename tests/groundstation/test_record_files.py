@@ -197,3 +197,17 @@ def test_a_camera_frame_without_vehicle_time_and_jpeg_bytes_as_they_came(tmp_pat
     assert r.payload(7) == (ENC_JPEG, jpeg.tobytes())                     # byte for byte
     assert np.array_equal(r.image(7), frame.image)
     assert np.array_equal(r.image(8), img)
+
+
+def test_mission_events_are_found_in_a_bounded_log(tmp_path):
+    """The mission keeps only its newest log lines: new events are told by content."""
+    from groundstation.record import StepRows
+    loop = _loop()
+    loop.state.log = tuple(f"{k:7.2f} HOVER: line {k}" for k in range(256))
+    rows = StepRows(loop)
+    assert rows._new_events(loop.state.log) == ()
+    grown = loop.state.log[2:] + ("  99.00 LAND: a", "  99.10 LAND: b")      # still 256 long
+    assert len(grown) == 256
+    assert rows._new_events(grown) == ("  99.00 LAND: a", "  99.10 LAND: b")
+    assert rows._new_events(grown) == ()
+    assert rows._new_events(grown[1:] + ("  99.20 TOUCHDOWN: c",)) == ("  99.20 TOUCHDOWN: c",)
