@@ -193,3 +193,12 @@ def test_replay_draws_the_same_rerun_view(flight, tmp_path):
         assert wz[t] == w
     texts = [row["TextLog:text"][0] for _, row in rec["/vehicle/status"] if "TextLog:text" in row]
     assert "Arming motors" in texts
+
+
+def test_recording_does_not_change_the_flight(flight):
+    """The same seed flown again without --record is the same flight, row for row."""
+    _, recorded = flight
+    plain = sitl.run(SCENARIOS / "hover_static", seed=4, lockstep=True, max_time_s=12.0)
+    assert "recording" not in plain
+    assert plain["flow_rows"] == recorded["flow_rows"]
+    assert plain["truth"] == recorded["truth"]
