@@ -102,7 +102,9 @@ def _free_udp_port() -> int:
 def test_mavproxy_watches_a_forwarded_flight(tmp_path):
     exe = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
     if not Path(exe).exists():
-        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+        # pip install --no-deps MAVProxy pynmeagps defusedxml: its declared deps would put
+        # opencv-python over opencv-python-headless (same cv2 folder) and pull in vtk
+        pytest.skip("MAVProxy is not installed (pip install --no-deps MAVProxy pynmeagps defusedxml)")
     from groundstation import sitl
     port = _free_udp_port()
     mp = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--daemon",
