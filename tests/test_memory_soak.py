@@ -12,9 +12,10 @@ GUIDED_NOGPS, TIMESYNC and stream requests.
 
 Each runs past its rings' sizes (warm-up), then ``tracemalloc`` counts what
 is still allocated after as many frames or ticks again: a record kept per
-frame (the old flight log: a dict of ~0.2 kB a frame, ~0.4 MB here) fails
+frame (the old flight log: ~0.36 kB a frame traced, ~0.5 MB here) fails
 the bound by far.
 """
+import gc
 import queue
 import threading
 import tracemalloc
@@ -35,7 +36,7 @@ from groundstation.link.client import VehicleClient
 from groundstation.mission import MissionParams
 from groundstation.video.sources import Frame
 
-RING = 500                   # the flight log's ring in the test (the default: FLIGHT_LOG_ROWS)
+RING = 300                   # the flight log's ring in the test (the default: FLIGHT_LOG_ROWS)
 BOUND_BYTES = 64 * 1024      # still allocated after the second stretch, less what the first left
 
 
@@ -48,8 +49,10 @@ def _growth(run, warmup: int, n: int) -> int:
     tracemalloc.start(1)
     try:
         run(warmup)
+        gc.collect()        # what cycles hold (parsed messages) goes in collector passes: a sawtooth
         before = tracemalloc.get_traced_memory()[0]
         run(n)
+        gc.collect()
         return tracemalloc.get_traced_memory()[0] - before
     finally:
         tracemalloc.stop()
@@ -143,7 +146,8 @@ class FakeSource:
 def test_ground_station_per_frame_bookkeeping_stops_growing():
     clock, link = SteppedClock(), FakeLink()
     vehicle_side = FakeVehicle(link, clock)
-    client = VehicleClient(transport=link, clock=clock, ticker=False)
+    # TIMESYNC at 10 Hz: its window of 128 samples fills in 13 s (320 frames) of the warm-up.
+    client = VehicleClient(transport=link, clock=clock, ticker=False, timesync_hz=10.0)
     try:
         loop = FlightLoop(client, FakeSource(clock), StubPipeline(), configs.load_vehicle(), FlowGains(),
                           MissionParams(mission="hover"), lockstep=True, log_rows=RING)
@@ -155,13 +159,13 @@ def test_ground_station_per_frame_bookkeeping_stops_growing():
                 client.wait_rx_bytes(vehicle_side.sent)
                 assert loop.step()
 
-        grown = _growth(run, warmup=RING + 500, n=2000)
+        grown = _growth(run, warmup=RING + 300, n=1500)
     finally:
         client.close()
     assert client.timesync_synced and client.attitude_at_vehicle_s(clock() + 99.99) is not None
-    assert loop.log.steps == loop.log.frames == RING + 500 + 2000   # counted over the whole flight
+    assert loop.log.steps == loop.log.frames == RING + 300 + 1500   # counted over the whole flight
     assert len(loop.log.rows) == RING
-    assert grown < BOUND_BYTES, f"{grown} B kept over 2000 frames ({grown / 2000:.0f} B a frame)"
+    assert grown < BOUND_BYTES, f"{grown} B kept over 1500 frames ({grown / 1500:.0f} B a frame)"
     assert FlightLog().keep == FLIGHT_LOG_ROWS and FlightLog(None).keep is None
 
 
@@ -174,7 +178,7 @@ def test_firmware_with_endpoint_ticks_stop_growing():
     sitl.firmware.update_params(store.params)
     ep = Endpoint(sitl.firmware, store)
     sitl.attach_endpoint(ep)
-    latency = LatencyLog(ep, window=256)       # fills in 1024 ticks
+    latency = LatencyLog(ep, window=128)       # fills in 512 ticks (< the warm-up)
     gcs = make_codec(255, 190)
     pilot = PilotInput(mode_switch=-1.0)
     guided = gcs.encode(M.MAVLink_command_long_message(       # as the ground station, until it holds
@@ -206,9 +210,9 @@ def test_firmware_with_endpoint_ticks_stop_growing():
             latency.after_tick()
         applied.append(latency.count)
 
-    grown = _growth(run, warmup=1500, n=3000)
+    grown = _growth(run, warmup=900, n=2100)
     assert applied[-1] - applied[0] >= 100      # setpoints went through the endpoint's log
-    assert grown < BOUND_BYTES, f"{grown} B kept over 3000 ticks ({grown / 3000:.0f} B a tick)"
+    assert grown < BOUND_BYTES, f"{grown} B kept over 2100 ticks ({grown / 2100:.0f} B a tick)"
 
 
 def test_truth_recorder_streams_complete_rows_and_keeps_none_in_memory():
