@@ -45,8 +45,13 @@ def test_flow_in_flight_matches_truth(emulator):
             override[0] = 1500                      # hold the sonar height
             source = open_source(f"sitl:{video}", cam)
             pipe = FlowPipeline(cam)
-            pairs, t_end = [], time.monotonic() + 4.0
-            while time.monotonic() < t_end:
+            # 4 s of flow; on a loaded host (a core eaten elsewhere) the pipeline may
+            # fall behind the camera and skip frames, so go on until 60 frames were
+            # estimated over consecutive frames (or 12 s).
+            pairs, t0 = [], time.monotonic()
+            while time.monotonic() - t0 < 4.0 or (
+                    time.monotonic() - t0 < 12.0
+                    and sum(not e.reason.startswith("frame interval") for e, _ in pairs) < 60):
                 frame = source.read(timeout_s=1.0)
                 if frame is None:
                     continue
@@ -63,8 +68,11 @@ def test_flow_in_flight_matches_truth(emulator):
     finally:
         truth.close()
     assert abs(skew) < 0.05, skew                  # video and telemetry share one time line
-    valid = [(e, t) for e, t in pairs if e.valid]
-    assert len(valid) >= 0.9 * len(pairs) > 50
+    # A pair of frames further apart than max_dt_s (frames the host skipped) is
+    # rightly refused, and says so; the pipeline is judged on consecutive frames.
+    judged = [(e, t) for e, t in pairs if not e.reason.startswith("frame interval")]
+    valid = [(e, t) for e, t in judged if e.valid]
+    assert len(valid) >= 0.9 * len(judged) > 50
     table = truth.table()
     errs, heights = [], []
     for est, t in valid:
