@@ -44,27 +44,45 @@ def _comparable(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in WALL_CLOCK_FIELDS}
 
 
-@pytest.mark.parametrize("scenario,seed", CASES)
-def test_four_wall_clock_histories_fly_one_run(scenario, seed, tmp_path):
-    variants = {
-        "warm": {},
-        "cold": {"NUMBA_CACHE_DIR": str(tmp_path / "empty-jit-cache")},
-        "stalled": {"FLOWLAND_TEST_STALL": "p=0.01,max_s=0.25,seed=5"},
-    }
-    runs = {}
-    # warm, cold and stalled side by side (load of their own), then one under a hog.
-    with ThreadPoolExecutor(len(variants)) as pool:
-        futures = {name: pool.submit(_fly, scenario, seed, env, tmp_path)
-                   for name, env in variants.items()}
-        runs = {name: f.result() for name, f in futures.items()}
+VARIANTS = {
+    "warm": lambda tmp: {},
+    "cold": lambda tmp: {"NUMBA_CACHE_DIR": str(tmp / "empty-jit-cache")},
+    "stalled": lambda tmp: {"FLOWLAND_TEST_STALL": "p=0.01,max_s=0.25,seed=5"},
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Every (scenario, variant) flight.  Warm, cold and stalled fly side by side (six
+    flights, loading each other), then the loaded ones with a busy-loop process beside."""
+    out = {}
+    jobs = []
+    for scenario, seed in CASES:
+        for name, env in VARIANTS.items():
+            tmp = tmp_path_factory.mktemp(f"{scenario}-{name}")
+            jobs.append(((scenario, name), scenario, seed, env(tmp), tmp))
+    with ThreadPoolExecutor(len(jobs)) as pool:
+        futures = {key: pool.submit(_fly, sc, seed, env, tmp) for key, sc, seed, env, tmp in jobs}
+        out.update({key: f.result() for key, f in futures.items()})
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
-        runs["loaded"] = _fly(scenario, seed, {}, tmp_path)
+        with ThreadPoolExecutor(len(CASES)) as pool:
+            futures = {(sc, "loaded"): pool.submit(_fly, sc, seed, {},
+                                                    tmp_path_factory.mktemp(f"{sc}-loaded"))
+                       for sc, seed in CASES}
+            out.update({key: f.result() for key, f in futures.items()})
     finally:
         hog.kill()
         hog.wait()
-    assert runs["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
-    reference = _comparable(runs["warm"])
+    return out
+
+
+@pytest.mark.parametrize("scenario,seed", CASES)
+def test_four_wall_clock_histories_fly_one_run(runs, scenario, seed):
+    mine = {variant: summary for (sc, variant), summary in runs.items() if sc == scenario}
+    assert set(mine) == {"warm", "cold", "stalled", "loaded"}
+    assert mine["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
+    reference = _comparable(mine["warm"])
     assert reference["touched_down"], reference
-    for name, summary in runs.items():
+    for name, summary in mine.items():
         assert _comparable(summary) == reference, (name, summary, reference)
