@@ -16,7 +16,7 @@ import numpy as np
 
 from flightmath.clock import LockstepClock, RealTimeClock
 from flightmath.quaternion import to_euler
-from flightmath.vehicle import Vehicle
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 
 from .firmware.config import MODE_NAMES, FirmwareParams
 from .firmware.loop import Firmware
@@ -68,7 +68,7 @@ def position_holding_pilot(base: PilotInput, truth, home_ned_m, max_stick: float
     a_e = -0.5 * (p[1] - home_ned_m[1]) - 0.8 * v[1]
     c, s = math.cos(yaw), math.sin(yaw)
     a_fwd, a_right = c * a_n + s * a_e, -s * a_n + c * a_e
-    per_stick = math.radians(max_tilt_deg) * 9.81   # m/s^2 for a full stick (small angles)
+    per_stick = math.radians(max_tilt_deg) * GRAVITY_M_S2   # m/s^2 for a full stick (small angles)
     clip = lambda x: max(-max_stick, min(max_stick, x))  # noqa: E731
     return PilotInput(roll=clip(a_right / per_stick), pitch=clip(a_fwd / per_stick),
                       throttle=base.throttle, yaw=base.yaw, mode_switch=base.mode_switch)

@@ -28,7 +28,7 @@ import numpy as np
 from flightmath.clock import StallInjector
 from flightmath.mavlink_codec import mavlink
 from flightmath.quaternion import from_euler, mul, to_euler
-from flightmath.vehicle import Vehicle
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 
 from . import mission as ms
 from .control import odometry
@@ -223,7 +223,7 @@ class FlightLoop:
         weight until the mission confirms the contact, then ramped over
         ``spool_down_s`` to ``spool_down_thrust``."""
         p = self.params
-        weight = self.vehicle.mass_kg * 9.81 / self.vehicle.max_collective_thrust_n
+        weight = self.vehicle.mass_kg * GRAVITY_M_S2 / self.vehicle.max_collective_thrust_n
         a = 0.0 if confirmed_s is None else min(1.0, max(0.0, (now - confirmed_s) / p.spool_down_s))
         frac = p.settle_thrust + a * (p.spool_down_thrust - p.settle_thrust)
         self.client.send_attitude_setpoint(from_euler(0.0, 0.0, self.yaw_hold), frac * weight)
@@ -293,7 +293,7 @@ class FlightLoop:
             else:
                 law = landing if self.law == "land" else hover
                 u, self.ctrl = law(self.ctrl, est.w_ned, dt, m, self.gains, self._sat, h)
-            sp = attitude_from_thrust_vector(u, self.yaw_hold, self.max_tilt, 0.1 * m * 9.81,
+            sp = attitude_from_thrust_vector(u, self.yaw_hold, self.max_tilt, 0.1 * m * GRAVITY_M_S2,
                                              0.9 * self.vehicle.max_collective_thrust_n)
             self._sat = sp.saturated_axes
             self._last_setpoint = (sp.q, sp.thrust_n / self.vehicle.max_collective_thrust_n)

@@ -43,7 +43,7 @@ import numpy as np
 from flightmath.camera import CameraParams
 from flightmath.mavlink_codec import make_codec
 from flightmath.params import from_dict, load
-from flightmath.vehicle import Vehicle
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 
 from .control import odometry
 from .control.flow_control import (FlowControlState, FlowGains, climb, height_scale, hover,
@@ -266,7 +266,7 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     lag = float(m.get("attitude_lag_s", 0.0))
     max_tilt = math.radians(float(m["max_tilt_deg"]))
     mass = vehicle.mass_kg
-    t_min, t_max = 0.1 * mass * 9.81, 0.9 * vehicle.max_collective_thrust_n
+    t_min, t_max = 0.1 * mass * GRAVITY_M_S2, 0.9 * vehicle.max_collective_thrust_n
     att_err = []          # reconstruction check: rebuilt vs recorded attitude to the pipeline
     sonar_err = []
     wanted = [r["frame_seq"] for r in rec.rows if r["frame_seq"] is not None

@@ -14,7 +14,7 @@ import numpy as np
 from flightmath._jit import njit
 from flightmath.params import spec
 from flightmath.quaternion import from_euler, matrix_elements
-from flightmath.vehicle import Vehicle, omega_from_pwm
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle, omega_from_pwm
 from firmware_sim import hal
 
 from .dynamics import (PLAT_HALF, PLAT_X, PLAT_Y, PLAT_Z, PhysicsParams, contact_wrench, initial_state,
@@ -104,7 +104,7 @@ class World:
             row = self.platform.rows(np.array([0.0]))[0]
             over = abs(pos[0] - row[2]) <= row[6] and abs(pos[1] - row[3]) <= row[6]
             surface_z = row[0] if over else 0.0
-            sag = self.vehicle.mass_kg * 9.81 / (4 * self.params.physics.contact.stiffness_n_m)
+            sag = self.vehicle.mass_kg * GRAVITY_M_S2 / (4 * self.params.physics.contact.stiffness_n_m)
             pos[2] = surface_z - self.vehicle.airframe.gear_height_m + sag
         return initial_state(pos, q)
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-G = 9.81
+from flightmath.vehicle import GRAVITY_M_S2 as G
 
 
 @dataclass(frozen=True)
