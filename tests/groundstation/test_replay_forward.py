@@ -98,15 +98,58 @@ def _free_udp_port() -> int:
     return port
 
 
+class _MavutilWatcher:
+    """pymavlink's stock ``mavutil`` on ``udpin:`` (what MAVProxy is built on), on a thread:
+    keeps what a safety observer would see and asks once for the parameters."""
+
+    def __init__(self, port: int):
+        import threading
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254,
+                                               dialect="ardupilotmega")
+        self.msgs: list = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        asked, beat = False, 0.0
+        while not self._stop:
+            if time.monotonic() - beat > 0.5:    # a ground station says it is there
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, 0)
+                beat = time.monotonic()
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            self.msgs.append(m)
+            if not asked and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                self.conn.mav.param_request_list_send(1, 1)
+                asked = True
+
+    def close(self):
+        self._stop = True
+        self._thread.join(5)
+        self.conn.close()
+
+
 @pytest.mark.slow
 def test_mavproxy_watches_a_forwarded_flight(tmp_path):
+    """With MAVProxy installed, MAVProxy itself; without it, pymavlink's mavutil (the
+    library MAVProxy is built on) as the stock client -- the test never skips."""
     exe = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+    from groundstation import sitl
+    port = _free_udp_port()
     if not Path(exe).exists():
         # pip install --no-deps MAVProxy pynmeagps defusedxml: its declared deps would put
         # opencv-python over opencv-python-headless (same cv2 folder) and pull in vtk
-        pytest.skip("MAVProxy is not installed (pip install --no-deps MAVProxy pynmeagps defusedxml)")
-    from groundstation import sitl
-    port = _free_udp_port()
+        watcher = _MavutilWatcher(port)
+        try:
+            summary = sitl.run(SCENARIOS / "hover_static", seed=2, lockstep=True, max_time_s=12.0,
+                               forward=f"udp:127.0.0.1:{port}")
+        finally:
+            watcher.close()
+        _check_watched(summary["forward"], watcher.msgs)
+        return
     mp = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--daemon",
                            f"--logfile={tmp_path / 'mav.tlog'}", f"--state-basedir={tmp_path}",
                            "--default-modules=param"],
@@ -125,11 +168,17 @@ def test_mavproxy_watches_a_forwarded_flight(tmp_path):
         except subprocess.TimeoutExpired:
             os.kill(mp.pid, signal.SIGKILL)
             mp.wait(5)
-    fw = summary["forward"]
-    assert fw["to_peer"] > 500 and fw["refused"].get("HEARTBEAT", 0) >= 1
     log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
-    seen = {"modes": set(), "attitude": 0, "texts": [], "params": 0}
+    msgs = []
     while (m := log.recv_match()) is not None:
+        msgs.append(m)
+    _check_watched(summary["forward"], msgs)
+
+
+def _check_watched(fw: dict, msgs: list) -> None:
+    assert fw["to_peer"] > 500 and fw["refused"].get("HEARTBEAT", 0) >= 1
+    seen = {"modes": set(), "attitude": 0, "texts": [], "params": 0}
+    for m in msgs:
         kind = m.get_type()
         if kind == "HEARTBEAT" and m.get_srcSystem() == 1:
             seen["modes"].add(mavutil.mode_mapping_acm.get(m.custom_mode))
