@@ -231,3 +231,31 @@ def error_vector(q_desired, q_estimate):
 def identity():
     """The identity rotation."""
     return np.array([1.0, 0.0, 0.0, 0.0])
+
+
+# How far from 1 a quaternion's norm may be before it is not an attitude.
+# A MAVLink sender normalises in float32 (error ~1e-7); 1e-3 refuses what
+# was never normalised.  Telemetry read back and interpolated (slerp of float32
+# samples, Rerun logging) is given the looser NORM_TOLERANCE_TELEMETRY.
+NORM_TOLERANCE_SETPOINT = 1e-3
+NORM_TOLERANCE_TELEMETRY = 0.05
+
+
+def unit_or_none(q, tolerance: float | None = NORM_TOLERANCE_TELEMETRY):
+    """``q`` as a float64 unit quaternion, or None when it is not an attitude:
+    missing, not four numbers, not finite, zero, or (``tolerance`` given) a norm
+    more than ``tolerance`` from 1.  ``tolerance=None`` accepts any non-zero
+    norm (a direction to draw, not a value to trust).  Plain Python: called on
+    messages and log rows, never inside a kernel."""
+    if q is None:
+        return None
+    try:
+        q = np.asarray(q, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        return None
+    n = float(np.linalg.norm(q))
+    if n < 1e-6 or (tolerance is not None and abs(n - 1.0) > tolerance):
+        return None
+    return q / n

@@ -34,7 +34,7 @@ from typing import Callable
 
 from flightmath.mavlink_codec import make_codec, mavlink
 from flightmath.params import ConfigError
-from flightmath.quaternion import to_euler
+from flightmath.quaternion import NORM_TOLERANCE_SETPOINT, to_euler, unit_or_none
 from firmware_sim import hal
 
 from . import param_table
@@ -44,7 +44,6 @@ from .loop import Firmware
 from .param_table import ParamStore
 
 M = mavlink
-QUATERNION_NORM_TOLERANCE = 1e-3
 
 # Per-tick receive budget.  A 57600-baud radio delivers ~58 B a tick; TCP can
 # deliver megabytes.  512 B (9x the radio) of garbage parse in ~0.25 ms, a message in ~12 us.
@@ -330,9 +329,8 @@ class Endpoint:
         if not all(map(_finite, fields)):
             self._reject_setpoint("non-finite field")
             return
-        norm = math.sqrt(sum(v * v for v in q))
-        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            self._reject_setpoint(f"quaternion norm {norm:.4f}")
+        if unit_or_none(q, NORM_TOLERANCE_SETPOINT) is None:
+            self._reject_setpoint(f"quaternion norm {math.sqrt(sum(v * v for v in q)):.4f}")
         elif not 0.0 <= msg.thrust <= 1.0:
             self._reject_setpoint(f"thrust {msg.thrust:.3f} outside 0..1")
         elif msg.type_mask & (M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE

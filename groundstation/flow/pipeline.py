@@ -20,6 +20,7 @@ import numpy as np
 
 from flightmath import quaternion as quat
 from flightmath.camera import CameraParams
+from flightmath.quaternion import unit_or_none
 from flightmath.params import spec
 
 from .inertial_average import cap_estimate, lsq_estimate
@@ -92,18 +93,6 @@ class FlowEstimate:
     next_points_px: np.ndarray | None = None   # (N, 2) the same points in the later frame
 
 
-def _unit_quaternion(q) -> np.ndarray | None:
-    if q is None:
-        return None
-    q = np.asarray(q, dtype=float).reshape(-1)
-    if q.shape != (4,) or not np.all(np.isfinite(q)):
-        return None
-    n = np.linalg.norm(q)
-    if abs(n - 1.0) > 0.05:
-        return None
-    return q / n
-
-
 class FlowPipeline:
     """Stateful shell: keeps the previous preprocessed frame, so each frame is prepared once."""
 
@@ -133,7 +122,7 @@ class FlowPipeline:
     def process(self, image, t_s: float, q_body_to_ned) -> FlowEstimate | None:
         """Flow between the previous frame and this one; None for the first frame."""
         cur = self.preprocess(image)
-        q = _unit_quaternion(q_body_to_ned)
+        q = unit_or_none(q_body_to_ned)
         prev, self._prev = self._prev, (cur, float(t_s), q)
         if prev is None:
             return None
@@ -154,7 +143,7 @@ class FlowPipeline:
 
         if not (np.isfinite(dt) and 0.0 < dt <= p.max_dt_s):
             return invalid(f"frame interval {dt:.4g} s outside (0, {p.max_dt_s}]")
-        q0, q1 = _unit_quaternion(q0), _unit_quaternion(q1)
+        q0, q1 = unit_or_none(q0), unit_or_none(q1)
         if q0 is None or q1 is None:
             return invalid("no valid attitude at one of the capture times")
         for f in (f0, f1):

@@ -93,6 +93,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from flightmath import quaternion as quat
+from flightmath.quaternion import unit_or_none
 
 from ..mission import Phase
 
@@ -170,16 +171,6 @@ def xyzw(q_wxyz) -> np.ndarray:
     """Scalar-first (ours, MAVLink's) -> scalar-last (Rerun's, scipy's), normalised."""
     q = np.asarray(q_wxyz, dtype=float).reshape(4)
     return np.array([q[1], q[2], q[3], q[0]]) / np.linalg.norm(q)
-
-
-def _unit_quaternion(q) -> np.ndarray | None:
-    """Usable attitude or None: telemetry can hold NaN or zeros before the first sample."""
-    if q is None:
-        return None
-    q = np.asarray(q, dtype=float).reshape(-1)
-    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
-        return None
-    return q / np.linalg.norm(q)
 
 
 def _ring(centre, radius: float, n: int = 24) -> np.ndarray:
@@ -584,7 +575,7 @@ class RerunTelemetry:
         self._at(t_vehicle_s)
         self._xyz("control/u", u_ned)
         self._scalar("control/thrust_n", thrust_n)
-        q = _unit_quaternion(q_d)
+        q = unit_or_none(q_d, tolerance=None)
         if q is None:
             return
         self._euler_deg("control/setpoint", q)
@@ -595,7 +586,7 @@ class RerunTelemetry:
 
     def attitude(self, t_vehicle_s: float, q_body_to_ned, position_ned=None) -> None:
         """The vehicle model's pose; ``q_body_to_ned`` is scalar-first and Rerun wants xyzw."""
-        q = _unit_quaternion(q_body_to_ned)
+        q = unit_or_none(q_body_to_ned, tolerance=None)
         if q is None:
             return
         self._at(t_vehicle_s)

@@ -130,3 +130,15 @@ def test_tangent_projection_and_saturation():
     x = np.array([3.0, 4.0, 0.0])
     np.testing.assert_allclose(V.sat(x, 1.0), [0.6, 0.8, 0.0])
     np.testing.assert_allclose(V.sat(x, 10.0), x)
+
+
+def test_unit_or_none_refuses_what_is_not_an_attitude():
+    from flightmath.quaternion import NORM_TOLERANCE_SETPOINT, unit_or_none
+    for bad in (None, [1, 0, 0], [np.nan, 0, 0, 1], [np.inf, 0, 0, 0], [0, 0, 0, 0], "abcd"):
+        assert unit_or_none(bad) is None, bad
+    # The tolerance is on the norm: 1.0009 passes the setpoint check, 1.0011 does not.
+    assert unit_or_none([1.0009, 0, 0, 0], NORM_TOLERANCE_SETPOINT) is not None
+    assert unit_or_none([1.0011, 0, 0, 0], NORM_TOLERANCE_SETPOINT) is None
+    # Without a tolerance any non-zero norm is a direction; the result has norm 1.
+    q = unit_or_none([0, 3.0, 0, 4.0], tolerance=None)
+    assert np.allclose(q, [0, 0.6, 0, 0.8])
