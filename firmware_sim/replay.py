@@ -82,12 +82,12 @@ import gzip
 import io
 import math
 import os
-import secrets
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from flightmath import atomic_file
 from flightmath.params import ConfigError
 from flightmath.quaternion import from_matrix
 
@@ -493,35 +493,15 @@ def check_paths(csv_path: str | Path, out_path: str | Path) -> None:
 
 
 def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then ``os.replace`` it."""
+    """Write ``text`` atomically (:mod:`flightmath.atomic_file`); a failure is a ReplayError."""
     path = Path(path)
-    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
-        mode = path.stat().st_mode & 0o777 if path.exists() else 0o666  # 0o666 is umasked
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
-    except OSError as exc:
-        raise ReplayError(f"--out {path}: cannot create a file in {str(path.parent)!r} "
-                          f"({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        if path.exists():
-            os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        atomic_file.write_text(path, text)
+    except atomic_file.AtomicWriteError as exc:
+        if exc.stage == "create":
+            raise ReplayError(f"--out {path}: cannot create a file in {str(path.parent)!r} "
+                              f"({exc.strerror})") from None
         raise ReplayError(f"--out {path}: write failed ({exc.strerror})") from None
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 # ----------------------------------------------------------------------------- command line

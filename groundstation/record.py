@@ -60,6 +60,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flightmath import atomic_file
+
 FORMAT = "flowland-recording/1"
 META, FRAMES, TABLE, TLOG, ANCHOR, END, TRUTH = (
     "meta.json", "frames.bin", "flight.csv", "flight.tlog", "rx_anchor.hex", "end.json",
@@ -193,11 +195,11 @@ class StepRows:
         if frame is not None:
             r.update(frame_seq=frame.seq, frame_t_host_s=frame.t_host_s,
                      frame_t_vehicle_s=frame.t_vehicle_s)
-        t_flow = getattr(loop, "_t_flow", None)
-        if t_flow is not None and t_flow != self._t_flow_seen:     # the pipeline ran
-            self._t_flow_seen = t_flow
-            q = loop._q_flow
-            r.update(pipeline=True, t_frame_s=t_flow, qf_w=q[0], qf_x=q[1], qf_y=q[2],
+        fa = loop.perceiver.flow_att     # the attitude the pipeline was last given
+        if fa is not None and fa.t_vehicle_s != self._t_flow_seen:     # the pipeline ran
+            self._t_flow_seen = fa.t_vehicle_s
+            q = fa.q
+            r.update(pipeline=True, t_frame_s=fa.t_vehicle_s, qf_w=q[0], qf_x=q[1], qf_y=q[2],
                      qf_z=q[3])
         else:
             r["pipeline"] = False
@@ -210,7 +212,7 @@ class StepRows:
         on_flow = loop.state.phase in FLOW_PHASES and loop.law is not None
         r["on_flow"] = on_flow
         r["resent"] = bool(on_flow and not r["flow_valid"] and sp is None
-                           and loop._last_setpoint is not None)
+                           and loop.control.last_setpoint is not None)
         new = self._new_events(loop.state.log)
         if new:
             r["event"] = " | ".join(new)
@@ -307,9 +309,8 @@ class FlightRecorder:
             "telemetry_capacity": 256, "image_encoding": self.encoding,
             **extra,
         }
-        tmp = self.folder / (META + ".tmp")
-        tmp.write_text(json.dumps(meta, indent=1, default=_json_default))
-        os.replace(tmp, self.folder / META)
+        atomic_file.write_text(self.folder / META,
+                               json.dumps(meta, indent=1, default=_json_default))
         self._steps = step_rows(loop)
         self._steps.sinks.append(self.take)
 

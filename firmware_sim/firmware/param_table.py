@@ -27,14 +27,13 @@ from __future__ import annotations
 import atexit
 import dataclasses
 import math
-import os
 import sys
-import tempfile
 import threading
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+from flightmath import atomic_file
 from flightmath.params import ConfigError, _convert, from_dict, to_dict
 
 from .config import FirmwareParams
@@ -280,19 +279,11 @@ class EepromWriter:
 
 
 def _save(path: Path, params: FirmwareParams) -> None:
-    """Write every parameter, atomically: a crash never leaves half a file."""
+    """Write every parameter, atomically: a crash never leaves half a file (an
+    ``OSError`` on failure, which the writer thread records)."""
     lines = [f"{name} = {get(params, name)!r}" for name in TABLE]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".eeprom.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("# firmware_sim EEPROM: parameters set over MAVLink\n" + "\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_file.write_text(
+        path, "# firmware_sim EEPROM: parameters set over MAVLink\n" + "\n".join(lines) + "\n")
 
 
 @dataclass

@@ -49,10 +49,11 @@ from pathlib import Path
 
 import numpy as np
 
+from flightmath import atomic_file
+
 from .chessboard import (MAX_EDGE_WIDTH_PX, MIN_SHIFT_PX, Calibration, CalibrationError, Pattern,
                          ViewSelector, calibrate, distorted_radius, parse_pattern,
                          radial_fold_radius)
-from .toml_out import atomic_write_files
 
 __all__ = ["add_arguments", "main", "CalibrationError"]
 
@@ -362,7 +363,7 @@ def side_by_side(grey: np.ndarray, result: Calibration, pattern: Pattern) -> np.
 
 def _write_outputs(toml_path: Path, text: str, picture_path: Path, picture: np.ndarray) -> None:
     """Encode the picture, then write both files atomically as a pair
-    (:func:`toml_out.atomic_write_files`): a failed encode writes nothing."""
+    (:func:`flightmath.atomic_file.write_files`): a failed encode writes nothing."""
     import cv2
     for folder in {toml_path.parent, picture_path.parent}:
         if not folder.is_dir():
@@ -375,7 +376,7 @@ def _write_outputs(toml_path: Path, text: str, picture_path: Path, picture: np.n
         raise CalibrationError(f"cannot write the picture {picture_path} (is "
                                f"{picture_path.suffix or 'no suffix'} an image format "
                                f"OpenCV writes?)")
-    atomic_write_files([(picture_path, encoded.tobytes()), (toml_path, text.encode("utf-8"))])
+    atomic_file.write_files([(picture_path, encoded.tobytes()), (toml_path, text.encode("utf-8"))])
 
 
 def build_parser() -> argparse.ArgumentParser:

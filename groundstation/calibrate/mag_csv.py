@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from flightmath import atomic_file
+
 from .mag import CalibrationError
-from .toml_out import atomic_write_text
 
 HEADER = "mx,my,mz"
 
@@ -71,4 +72,4 @@ def write_samples(path, samples) -> None:
     """Write readings atomically (a crash never leaves half a file)."""
     m = np.asarray(samples, dtype=float).reshape(-1, 3)
     body = "\n".join(f"{x:.6f},{y:.6f},{z:.6f}" for x, y, z in m)
-    atomic_write_text(path, f"{HEADER}\n{body}\n")
+    atomic_file.write_text(path, f"{HEADER}\n{body}\n")

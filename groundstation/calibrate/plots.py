@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .toml_out import atomic_write_bytes_via
+from flightmath import atomic_file
 
 _PLANES = ((0, 1), (0, 2), (1, 2))
 _AXES = "xyz"
@@ -45,6 +45,6 @@ def plot_calibration(raw, corrected, field_gauss: float, path, title: str = "") 
     axes[0, 0].legend(loc="upper right", fontsize=8)
     if title:
         fig.suptitle(title)
-    out = atomic_write_bytes_via(path, lambda f: fig.savefig(f, format="png", dpi=100))
+    out = atomic_file.write_via(path, lambda f: fig.savefig(f, format="png", dpi=100))
     plt.close(fig)
     return out

@@ -9,56 +9,25 @@ emulator flies with as it is::
 
     firmware-sim --firmware calibrated.toml          # or copy it over configs/firmware.toml
 
-Writes are atomic: the text goes to a temporary file in the same folder,
-is flushed to disk, then ``os.replace``-d over the target, so a crash or a
+Writes are atomic (:mod:`flightmath.atomic_file`): the text goes to a temporary
+file in the same folder, is flushed to disk, then ``os.replace``-d over the target, so a crash or a
 full disk never leaves a half-written config, and a failed calibration writes
 nothing at all (the caller only gets here with a good result).
 """
 from __future__ import annotations
 
-import io
 import math
-import os
 import re
-import tempfile
 import tomllib
 from pathlib import Path
+
+from flightmath import atomic_file
 
 _HEADER = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\-]+)\s*\]\s*(#.*)?$")
 
 
 class ConfigWriteError(ValueError):
     """The base config cannot be read or the new table would not round-trip."""
-
-
-def atomic_write_files(items) -> None:
-    """Write each ``(path, bytes)`` to a temporary file beside its target,
-    flushed to disk, and only when all are written rename them into place:
-    a crash, a full disk or a failed write leaves no half-written file (and,
-    short of a failing rename, no partial set)."""
-    temps = []
-    try:
-        for path, data in items:
-            path = Path(path)
-            fd, tmp = tempfile.mkstemp(dir=path.parent or Path("."), prefix=f".{path.name}.",
-                                       suffix=".tmp")
-            temps.append((tmp, path))
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-        for tmp, path in temps:
-            os.replace(tmp, path)
-    finally:
-        for tmp, _ in temps:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-
-
-def atomic_write_text(path, text: str) -> None:
-    atomic_write_files([(path, text.encode("utf-8"))])
 
 
 def format_value(v) -> str:
@@ -143,7 +112,7 @@ def _plain(v):
 def write_config_with_table(base_path, out_path, table: str, values: dict, comment: str = "") -> str:
     """Build and atomically write the new config; returns its text."""
     text = config_with_table(base_path, table, values, comment)
-    atomic_write_text(out_path, text)
+    atomic_file.write_text(out_path, text)
     return text
 
 
@@ -164,11 +133,3 @@ def read_table(path, table: str) -> dict:
             raise ConfigWriteError(f"{path}: no [{table}] table")
         node = node[part]
     return node
-
-
-def atomic_write_bytes_via(path, writer) -> Path:
-    """Atomically write a binary file whose bytes ``writer(file)`` produces (a figure)."""
-    buf = io.BytesIO()
-    writer(buf)
-    atomic_write_files([(path, buf.getvalue())])
-    return Path(path)
