@@ -6,6 +6,7 @@
 * :mod:`.rc` -- transmitter end points, thesis 3.2.1;
 * :mod:`.camera`, :mod:`.chessboard` -- thesis 3.2.3;
 * :mod:`.identify` -- b and kappa, thesis 4.4;
-* :mod:`.toml_out` -- atomic writes of a complete firmware TOML;
+* :mod:`.toml_out` -- a complete firmware TOML with one table set (tomlkit: the
+  user's layout and comments kept), written atomically;
 * :mod:`.commands` -- the ``groundstation calibrate`` / ``identify`` command lines.
 """

@@ -1,85 +1,87 @@
 """Writing calibrations where the firmware reads them: a complete ``firmware.toml``.
 
 A calibration tool writes a *whole* firmware config, a copy of the one the
-vehicle runs (``configs/firmware.toml`` by default) with the calibrated table
-replaced and everything else (other tables, comments, order) kept byte for
-byte.  Why a whole file and not a fragment: the firmware's loader is strict
-(an unknown or missing key is an error), so the file a user gets is one the
-emulator flies with as it is::
+vehicle runs (``configs/firmware.toml`` by default) with the calibrated keys of
+one table set and everything else kept as the user wrote it: other tables,
+comments (a replaced key keeps its end-of-line comment), blank lines, order.
+The file is edited with ``tomlkit``, a style-preserving TOML parser, so the
+table may be written any way TOML allows: a ``[table]`` header, dotted keys
+(``mag_calibration.scale = [...]``), an inline table, multi-line arrays, or a
+table whose sub-tables stand elsewhere in the file.  Why a whole file and not a
+fragment: the firmware's loader is strict (an unknown or missing key is an
+error), so the file a user gets is one the emulator flies with as it is::
 
     firmware-sim --firmware calibrated.toml          # or copy it over configs/firmware.toml
 
 Writes are atomic (:mod:`flightmath.atomic_file`): the text goes to a temporary
-file in the same folder, is flushed to disk, then ``os.replace``-d over the target, so a crash or a
-full disk never leaves a half-written config, and a failed calibration writes
-nothing at all (the caller only gets here with a good result).
+file in the same folder, is flushed to disk, then ``os.replace``-d over the target,
+so a crash or a full disk never leaves a half-written config, and a failed
+calibration writes nothing at all (the caller only gets here with a good result).
 """
 from __future__ import annotations
 
 import math
-import re
 import tomllib
 from pathlib import Path
 
-from flightmath import atomic_file
+import tomlkit
+from tomlkit.exceptions import TOMLKitError
 
-_HEADER = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\-]+)\s*\]\s*(#.*)?$")
+from flightmath import atomic_file
 
 
 class ConfigWriteError(ValueError):
-    """The base config cannot be read or the new table would not round-trip."""
+    """The base config cannot be read, or a value cannot be written as TOML."""
 
 
-def format_value(v) -> str:
-    """A TOML literal for a number, bool, string or list of those."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ConfigWriteError(f"cannot write a non-finite number {v!r}")
-        return repr(float(v))
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+def _plain(v):
+    """``v`` as plain Python TOML values (numpy scalars and tuples unwrapped), checked."""
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(format_value(x) for x in v) + "]"
-    if hasattr(v, "item"):          # numpy scalar
-        return format_value(v.item())
-    raise ConfigWriteError(f"cannot write {type(v).__name__} {v!r} as TOML")
+        return [_plain(x) for x in v]
+    if hasattr(v, "item") and not isinstance(v, (bool, int, float, str)):   # numpy scalar
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ConfigWriteError(f"cannot write a non-finite number {v!r}")
+    if not isinstance(v, (bool, int, float, str)):
+        raise ConfigWriteError(f"cannot write {type(v).__name__} {v!r} as TOML")
+    return v
 
 
-def replace_table(text: str, table: str, values: dict, comment: str = "") -> str:
-    """``text`` with the keys of ``[table]`` set to ``values``.
+def _table_in(doc, table: str):
+    """The (possibly dotted) ``table`` of a tomlkit document, added at the end if absent."""
+    node = doc
+    for part in table.split("."):
+        child = node.get(part)
+        if child is None:
+            node[part] = tomlkit.table()
+            child = node[part]
+        elif not isinstance(child, dict):
+            raise ConfigWriteError(f"{part!r} is a value, not a table")
+        node = child
+    return node
 
-    Keys of the table not in ``values`` keep their original lines; a missing
-    table is appended.  Other tables are untouched.
+
+def set_table_keys(text: str, table: str, values: dict, comment: str = "") -> str:
+    """``text`` with the keys of ``table`` set to ``values`` (tomlkit, layout kept).
+
+    Keys of the table not in ``values`` are untouched, new keys go at the
+    table's end, a missing table is appended.  ``comment`` (who wrote the
+    values) replaces the comment on the table's ``[header]`` line; a table
+    without a header line of its own (dotted keys, inline) gets none.
     """
-    lines = text.splitlines()
-    start = next((i for i, ln in enumerate(lines)
-                  if (m := _HEADER.match(ln)) and m.group(1) == table), None)
-    header = f"[{table}]" + (f"  # {comment}" if comment else "")
-    new_keys = [f"{k} = {format_value(v)}" for k, v in values.items()]
-    if start is None:
-        out = lines + ([""] if lines and lines[-1].strip() else []) + [header] + new_keys
-        return "\n".join(out) + "\n"
-    end = next((i for i in range(start + 1, len(lines)) if _HEADER.match(lines[i])), len(lines))
-    body = lines[start + 1:end]
-    kept = []
-    for ln in body:
-        key = ln.split("=", 1)[0].strip() if "=" in ln else None
-        if key not in values:
-            kept.append(ln)
-    # Trailing blank lines stay between this table and the next.
-    trailing = []
-    while kept and not kept[-1].strip():
-        trailing.insert(0, kept.pop())
-    out = lines[:start] + [header] + new_keys + kept + trailing + lines[end:]
-    return "\n".join(out) + "\n"
+    plain = {k: _plain(v) for k, v in values.items()}
+    doc = tomlkit.parse(text)
+    node = _table_in(doc, table)
+    for key, value in plain.items():
+        node[key] = value
+    if comment and isinstance(node, tomlkit.items.Table) and not node.is_super_table():
+        node.comment(comment)
+        node.trivia.comment_ws = "  "
+    return tomlkit.dumps(doc)
 
 
 def config_with_table(base_path, table: str, values: dict, comment: str = "") -> str:
-    """The text of ``base_path`` with ``[table]`` replaced; checked to round-trip."""
+    """The text of ``base_path`` with ``table``'s keys set; checked to round-trip."""
     base_path = Path(base_path)
     try:
         text = base_path.read_text(encoding="utf-8")
@@ -88,25 +90,24 @@ def config_with_table(base_path, table: str, values: dict, comment: str = "") ->
         raise ConfigWriteError(f"{base_path}: base config not found") from None
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigWriteError(f"{base_path}: not a valid TOML file ({exc})") from None
-    new_text = replace_table(text, table, values, comment)
     try:
+        new_text = set_table_keys(text, table, values, comment)
         parsed = tomllib.loads(new_text)
-    except tomllib.TOMLDecodeError:
-        parsed = None
-
+    except ConfigWriteError as exc:
+        raise ConfigWriteError(f"{base_path}: [{table}]: {exc}") from None
+    except (TOMLKitError, tomllib.TOMLDecodeError) as exc:   # tomlkit disagreeing with tomllib
+        raise ConfigWriteError(f"{base_path}: cannot edit [{table}] ({exc}); edit it by hand") from None
+    # Belt and braces: the new file must say exactly the old one plus the new values.
     expected = dict(original)
-    expected[table] = {**original.get(table, {}), **{k: _plain(v) for k, v in values.items()}}
+    node = expected
+    for part in table.split("."):
+        node[part] = dict(node.get(part, {}))
+        node = node[part]
+    node.update({k: _plain(v) for k, v in values.items()})
     if parsed != expected:
-        raise ConfigWriteError(f"{base_path}: replacing [{table}] would change other settings; "
-                               "is the table written in an unusual way (multi-line values, "
-                               "dotted keys, inline)? Edit it by hand")
+        raise ConfigWriteError(f"{base_path}: setting [{table}] would change other settings; "
+                               "edit it by hand")
     return new_text
-
-
-def _plain(v):
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v.item() if hasattr(v, "item") else v
 
 
 def write_config_with_table(base_path, out_path, table: str, values: dict, comment: str = "") -> str:

@@ -346,17 +346,14 @@ def test_cli_refuses_low_coverage_saying_how_much(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_config_writer_keeps_everything_else_and_refuses_what_it_cannot_edit(tmp_path):
-    from groundstation.calibrate.toml_out import ConfigWriteError, write_config_with_table
+def test_config_writer_keeps_everything_else(tmp_path):
+    """More layouts (dotted, inline, multi-line, split tables): test_calibrate_toml_out.py."""
+    from groundstation.calibrate.toml_out import write_config_with_table
     base = tmp_path / "base.toml"
     base.write_text('a = 1  # keep me\n\n[mag_calibration]  # old\nscale = [1, 1, 1]\n'
                     'extra = 2\n\n[b]\nc = "x"\n')
     out = tmp_path / "out.toml"
     write_config_with_table(base, out, "mag_calibration", {"scale": [0.5, 0.6, 0.7]})
-    assert out.read_text() == ('a = 1  # keep me\n\n[mag_calibration]\nscale = [0.5, 0.6, 0.7]\n'
+    assert out.read_text() == ('a = 1  # keep me\n\n[mag_calibration]  # old\nscale = [0.5, 0.6, 0.7]\n'
                                'extra = 2\n\n[b]\nc = "x"\n')
-    base.write_text('[mag_calibration]\nscale = [\n  1, 1,\n  1]\n')
-    with pytest.raises(ConfigWriteError, match="unusual way"):
-        write_config_with_table(base, tmp_path / "no.toml", "mag_calibration", {"scale": [1, 2, 3]})
-    assert not (tmp_path / "no.toml").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["base.toml", "out.toml"]   # no temp files
