@@ -36,7 +36,7 @@ import numpy as np
 
 from flightmath._jit import compiled_signatures
 from flightmath.clock import StallInjector
-from flightmath.mavlink_codec import key_from_file_contents, make_codec, mavlink
+from flightmath.mavlink_codec import make_codec, mavlink, read_key_file
 from flightmath.quaternion import to_euler
 
 from .firmware.endpoint import Endpoint
@@ -108,14 +108,9 @@ class Emulator:
     max_tick_s: float = 0.0
 
 
-def _read_key(path: str) -> bytes:
-    with open(path, "rb") as f:
-        return key_from_file_contents(f.read(), path)
-
-
 def make_sitl(args, vehicle, fw_params, world, sensors, realtime: bool) -> tuple[Sitl, Endpoint]:
     """World + firmware with its MAVLink endpoint and parameter store, as ``args`` say."""
-    key = _read_key(args.key) if args.key else None
+    key = read_key_file(args.key) if args.key else None
     # One --seed draws a whole run: the sum-of-sines deck motion too.
     world = dataclasses.replace(world, platform=dataclasses.replace(
         world.platform, seed=world.platform.seed + args.seed))

@@ -20,6 +20,8 @@ import hmac
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .params import ConfigError
+
 MAVLink = mavlink.MAVLink
 MAVError = mavlink.MAVError
 
@@ -39,16 +41,49 @@ def key_from_passphrase(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
+class KeyFileError(ConfigError):
+    """A signing key file is missing, unreadable or holds no usable key; names the file."""
+
+    def __init__(self, path, problem: str):
+        super().__init__(str(path), "signing key", problem)
+
+
+_KEY_FORMS = "a key file holds 32 raw bytes, 64 hex digits or a passphrase line"
+
+
 def key_from_file_contents(data: bytes, name: str = "key file") -> bytes:
-    """A key file holds 32 raw bytes, 64 hex digits, or a passphrase line."""
+    """A key file holds 32 raw bytes, 64 hex digits, or a passphrase line.
+
+    Anything else is a :class:`KeyFileError` naming ``name``: an empty file,
+    bytes that are not text (a raw key cut short), a line of 32 or more hex
+    digits but not 64 (a hex key cut short), or more than one line.  A short
+    line of hex digits ("1234") is a passphrase, as MAVProxy would take it."""
     if len(data) == 32:
         return bytes(data)
-    text = data.decode("utf-8", "replace").strip()
-    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
-        return bytes.fromhex(text)
+    try:
+        text = bytes(data).decode("utf-8").strip()
+    except UnicodeDecodeError:
+        raise KeyFileError(name, f"{len(data)} bytes that are not text; {_KEY_FORMS}") from None
     if not text:
-        raise ValueError(f"{name}: empty key file")
+        raise KeyFileError(name, f"empty key file; {_KEY_FORMS}")
+    if not text.isprintable():
+        raise KeyFileError(name, f"not one line of printable text; {_KEY_FORMS}")
+    if all(c in "0123456789abcdefABCDEF" for c in text):
+        if len(text) == 64:
+            return bytes.fromhex(text)
+        if len(text) >= 32:     # a hex key cut short or run on, not a passphrase anyone types
+            raise KeyFileError(name, f"{len(text)} hex digits; a hex key has 64")
     return key_from_passphrase(text)
+
+
+def read_key_file(path) -> bytes:
+    """The 32-byte signing key in the file ``path`` (``--key`` of both programs)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise KeyFileError(path, f"cannot read it ({exc.strerror or exc})") from None
+    return key_from_file_contents(data, str(path))
 
 
 class SigningCodec(MAVLink):

@@ -39,16 +39,11 @@ import sys
 import time
 
 
-def _read_key(path: str) -> bytes:
-    from flightmath.mavlink_codec import key_from_file_contents
-    with open(path, "rb") as f:
-        return key_from_file_contents(f.read(), path)
-
-
 def cmd_link(args) -> int:
+    from flightmath.mavlink_codec import read_key_file
     from flightmath.quaternion import to_euler
     from .link.client import VehicleClient
-    key = _read_key(args.key) if args.key else None
+    key = read_key_file(args.key) if args.key else None
     with VehicleClient(args.connect, key=key, tlog_path=args.tlog) as gcs:
         try:
             state = gcs.wait_heartbeat(timeout_s=args.timeout)

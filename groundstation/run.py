@@ -96,7 +96,8 @@ def prepare(args) -> Setup:
         mission = dataclasses.replace(mission, mission=args.mission)
     camera = load(args.camera, CameraParams)
     vehicle = load(args.vehicle, Vehicle)
-    key = _read_key(args.key) if args.key else None
+    from flightmath.mavlink_codec import read_key_file
+    key = read_key_file(args.key) if args.key else None
     check_video_spec(args.video)
     _check_numbers(args)
     if args.tlog and not Path(args.tlog).parent.is_dir():
@@ -113,15 +114,6 @@ def prepare(args) -> Setup:
     from .link.transport import parse_connection_string
     parse_connection_string(args.connect)
     return Setup(mission, gains, camera, vehicle, key, rerun)
-
-
-def _read_key(path: str) -> bytes:
-    from flightmath.mavlink_codec import key_from_file_contents
-    try:
-        with open(path, "rb") as f:
-            return key_from_file_contents(f.read(), path)
-    except OSError as exc:
-        raise RunError(f"--key {path}: {exc.strerror or exc}") from None
 
 
 def check_video_spec(spec: str) -> None:
