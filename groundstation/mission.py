@@ -33,14 +33,17 @@ stays invalid for ``invalid_flow_land_s``.  The operator can, at any moment:
 and descend: the vehicle's LAND mode), ``disarm``.
 
 No I/O here: :func:`step` maps ``(MissionState, Observation)`` to a new
-state and a list of :class:`Command` for the caller to send.  A "throttle"
-command sets the RC3 override the caller keeps refreshing (the vehicle drops
-an override after 1 s); "flow" selects which flow law feeds the setpoints.
+state and a list of :class:`Command` for the caller to carry out.  A
+``THROTTLE`` command sets the RC3 override the caller keeps refreshing (the
+vehicle drops an override after 1 s); ``FLOW`` selects which :class:`Law`
+feeds the setpoints.  Kinds, laws and operator commands are ``StrEnum``s: they
+compare equal to, and print as, the words the logs and recordings have always
+used ("mode", "land", ...).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from enum import Enum
+from enum import Enum, StrEnum
 
 from flightmath.params import spec
 
@@ -57,6 +60,30 @@ class Phase(str, Enum):
     ABORT = "ABORT"          # the vehicle's own LAND mode
     TOUCHDOWN = "TOUCHDOWN"
     DONE = "DONE"
+
+
+class Law(StrEnum):
+    """Which flow law feeds the setpoints (groundstation.control.flow_control)."""
+    CLIMB = "climb"          # x-y hover, z climbing on the divergence
+    HOVER = "hover"          # (4.29)
+    LAND = "land"            # (4.30), gain-scheduled on height
+
+
+class CommandKind(StrEnum):
+    MODE = "mode"            # value: the vehicle mode's name, e.g. "ALT_HOLD"
+    ARM = "arm"
+    DISARM = "disarm"
+    THROTTLE = "throttle"    # value: the RC3 override, us
+    FLOW = "flow"            # value: a Law
+    SPOOL_DOWN = "spool_down"  # value: when the contact was confirmed (s), or None
+
+
+class Operator(StrEnum):
+    """What the operator can ask for at any moment (groundstation.operator)."""
+    HOLD = "hold"            # ALT_HOLD, throttle centred
+    LAND = "land"            # the flow landing
+    ABORT = "abort"          # the vehicle's own LAND mode
+    DISARM = "disarm"
 
 
 @dataclass(frozen=True)
@@ -121,12 +148,12 @@ class Observation:
     w_z: float | None = None           # this frame's flow divergence (when valid)
     synced: bool = False
     flow_valid: bool = False
-    operator: str | None = None       # "hold", "land", "abort", "disarm"
+    operator: Operator | None = None
 
 
 @dataclass(frozen=True)
 class Command:
-    kind: str                          # "mode", "arm", "disarm", "throttle", "flow", "spool_down"
+    kind: CommandKind
     value: object = None
 
 
@@ -147,6 +174,7 @@ class MissionState:
     log: tuple[str, ...] = field(default_factory=tuple)
 
 
+RESUME_LAW = {Phase.LAND: Law.LAND, Phase.CLIMB: Law.CLIMB}   # HOLD -> the phase it left
 MISSION_LOG_KEPT = 256   # the newest lines of MissionState.log (a flight of any length)
 
 
@@ -199,16 +227,16 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
     if ph == Phase.DONE:
         return state, cmds
     # Operator commands win at any moment.
-    if obs.operator == "disarm":
-        return _go(state, Phase.DONE, t, "operator disarm"), [Command("disarm")]
-    if obs.operator == "abort" and ph not in (Phase.ABORT, Phase.TOUCHDOWN):
-        return _go(state, Phase.ABORT, t, "operator abort"), [Command("mode", "LAND")]
-    if obs.operator == "hold" and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.LAND):
+    if obs.operator == Operator.DISARM:
+        return _go(state, Phase.DONE, t, "operator disarm"), [Command(CommandKind.DISARM)]
+    if obs.operator == Operator.ABORT and ph not in (Phase.ABORT, Phase.TOUCHDOWN):
+        return _go(state, Phase.ABORT, t, "operator abort"), [Command(CommandKind.MODE, "LAND")]
+    if obs.operator == Operator.HOLD and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.LAND):
         return (_go(state, Phase.HOLD, t, "operator hold", resume=None),
-                [Command("mode", "ALT_HOLD"), Command("throttle", p.centre_throttle_us)])
-    if obs.operator == "land" and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.HOLD):
-        return _go(state, Phase.LAND, t, "operator land"), [Command("mode", "GUIDED_NOGPS"),
-                                                            Command("flow", "land")]
+                [Command(CommandKind.MODE, "ALT_HOLD"), Command(CommandKind.THROTTLE, p.centre_throttle_us)])
+    if obs.operator == Operator.LAND and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.HOLD):
+        return _go(state, Phase.LAND, t, "operator land"), [Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                                                            Command(CommandKind.FLOW, Law.LAND)]
     telemetry_ok = (obs.connected and obs.synced and obs.attitude_age_s < p.telemetry_timeout_s
                     and obs.sonar_age_s < p.telemetry_timeout_s)
 
@@ -217,25 +245,25 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
             return _go(state, Phase.WAIT_TELEMETRY, t, "heartbeat"), cmds
     elif ph == Phase.WAIT_TELEMETRY:
         if telemetry_ok:
-            return _go(state, Phase.ARM, t, "telemetry healthy"), [Command("mode", "ALT_HOLD"),
-                                                                   Command("throttle", 1100)]
+            return _go(state, Phase.ARM, t, "telemetry healthy"), [Command(CommandKind.MODE, "ALT_HOLD"),
+                                                                   Command(CommandKind.THROTTLE, 1100)]
     elif ph == Phase.ARM:
         if obs.armed:
-            return _go(state, Phase.TAKEOFF, t, "armed"), [Command("throttle", p.takeoff_throttle_us)]
+            return _go(state, Phase.TAKEOFF, t, "armed"), [Command(CommandKind.THROTTLE, p.takeoff_throttle_us)]
         if t - state.last_arm_try_s >= p.arm_retry_s:
-            return replace(state, last_arm_try_s=t), [Command("mode", "ALT_HOLD"), Command("arm")]
+            return replace(state, last_arm_try_s=t), [Command(CommandKind.MODE, "ALT_HOLD"), Command(CommandKind.ARM)]
     elif ph == Phase.TAKEOFF:
         # Off the deck on the vehicle's sonar altitude hold (a camera 15 cm
         # from the deck cannot track it), then flow control as soon as it can.
         if obs.sonar_m >= p.climb_start_m and obs.flow_valid:
             return (_go(state, Phase.CLIMB, t, f"sonar {obs.sonar_m:.2f} m, flow valid"),
-                    [Command("throttle", p.centre_throttle_us), Command("mode", "GUIDED_NOGPS"),
-                     Command("flow", "climb")])
+                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                     Command(CommandKind.FLOW, Law.CLIMB)])
         if obs.sonar_m >= p.takeoff_height_m:
             return (_go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m (no flow on the way)"),
-                    [Command("throttle", p.centre_throttle_us), Command("mode", "GUIDED_NOGPS"),
-                     Command("flow", "hover")])
-        return state, [Command("throttle", p.takeoff_throttle_us)]
+                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                     Command(CommandKind.FLOW, Law.HOVER)])
+        return state, [Command(CommandKind.THROTTLE, p.takeoff_throttle_us)]
     elif ph in (Phase.CLIMB, Phase.HOVER, Phase.LAND):
         # Contact first: this close, the camera loses the deck.
         if ph == Phase.LAND:
@@ -247,33 +275,32 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
                 confirmed = t if state.impact else None
                 return (_go(state, Phase.TOUCHDOWN, t, why, touchdown_since_s=t,
                             confirmed_s=confirmed, invalid_since_s=None, contact_readings=0),
-                        [Command("spool_down", confirmed)])
+                        [Command(CommandKind.SPOOL_DOWN, confirmed)])
         if not obs.flow_valid:
             since = state.invalid_since_s if state.invalid_since_s is not None else t
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
                 return replace(state, invalid_since_s=since), cmds
             return (_go(state, Phase.HOLD, t, "flow invalid: level on the sonar", resume=ph,
                         invalid_since_s=since),
-                    [Command("mode", "ALT_HOLD"), Command("throttle", p.centre_throttle_us)])
+                    [Command(CommandKind.MODE, "ALT_HOLD"), Command(CommandKind.THROTTLE, p.centre_throttle_us)])
         if state.invalid_since_s is not None:
             state = replace(state, invalid_since_s=None)
         if not obs.armed:
             return _go(state, Phase.TOUCHDOWN, t, "vehicle disarmed itself"), cmds
         if ph == Phase.CLIMB:
             if obs.sonar_m >= p.takeoff_height_m - p.climb_done_m:
-                return _go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m"), [Command("flow", "hover")]
+                return _go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m"), [Command(CommandKind.FLOW, Law.HOVER)]
             return state, cmds
         if ph == Phase.HOVER and p.mission == "land" and t - state.since_s >= p.hover_s:
-            return _go(state, Phase.LAND, t, "hover done"), [Command("flow", "land")]
+            return _go(state, Phase.LAND, t, "hover done"), [Command(CommandKind.FLOW, Law.LAND)]
     elif ph == Phase.HOLD:
         if state.resume is not None and obs.flow_valid:
             return (_go(state, state.resume, t, "flow valid again", resume=None, invalid_since_s=None),
-                    [Command("mode", "GUIDED_NOGPS"),
-                     Command("flow", {Phase.LAND: "land", Phase.CLIMB: "climb"}.get(state.resume,
-                                                                                    "hover"))])
+                    [Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                     Command(CommandKind.FLOW, RESUME_LAW.get(state.resume, Law.HOVER))])
         if (state.invalid_since_s is not None
                 and t - state.invalid_since_s >= p.invalid_flow_land_s):
-            return _go(state, Phase.ABORT, t, "flow invalid too long: LAND"), [Command("mode", "LAND")]
+            return _go(state, Phase.ABORT, t, "flow invalid too long: LAND"), [Command(CommandKind.MODE, "LAND")]
     elif ph == Phase.ABORT:
         if not obs.armed:
             return _go(state, Phase.DONE, t, "landed and disarmed"), cmds
@@ -286,17 +313,17 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         if not obs.armed:
             return _go(state, Phase.DONE, t, "disarmed"), cmds
         if state.touchdown_since_s is None:        # the vehicle disarmed itself
-            return state, [Command("disarm")]
+            return state, [Command(CommandKind.DISARM)]
         state = _count_contact(state, obs, p)
         if obs.sonar_m > p.touchdown_height_m + p.touchdown_release_m or (
                 state.confirmed_s is None and t - state.touchdown_since_s > p.confirm_timeout_s):
             return (_go(state, Phase.LAND, t, f"no contact: sonar {obs.sonar_m:.2f} m",
                         touchdown_since_s=None, confirmed_s=None, contact_readings=0,
-                        still_frames=0), [Command("flow", "land")])
+                        still_frames=0), [Command(CommandKind.FLOW, Law.LAND)])
         if state.confirmed_s is None and state.contact_readings >= p.confirm_readings:
             state = replace(state, confirmed_s=t, log=_logged(
                 state.log, f"{t:7.2f} TOUCHDOWN: confirmed, sonar x{state.contact_readings}"))
         if state.confirmed_s is not None and t - state.confirmed_s >= p.touchdown_hold_s:
-            return state, [Command("disarm")]
-        return state, [Command("spool_down", state.confirmed_s)]
+            return state, [Command(CommandKind.DISARM)]
+        return state, [Command(CommandKind.SPOOL_DOWN, state.confirmed_s)]
     return state, cmds

@@ -1,7 +1,7 @@
 """The operator's keyboard during a flight (``groundstation run``).
 
-A :class:`KeyboardOperator` thread reads the ground station's stdin and sets
-``loop.operator`` on the flight loop, which reads and clears it once a frame
+A :class:`KeyboardOperator` thread reads the ground station's stdin and queues
+each command with ``loop.request`` on the flight loop, which takes one a frame
 (:class:`groundstation.flight.FlightLoop`; :mod:`groundstation.mission`
 decides what each command does in each phase):
 
@@ -114,7 +114,7 @@ class KeyboardOperator:
         if command == "quit":
             self.quit.set()          # before the abort: the caller tells a quit's abort apart
             command = "abort"
-        self.loop.operator = command
+        self.loop.request(command)
         self._say(f"operator: {self.history[-1]}")
         return command
 

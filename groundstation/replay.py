@@ -35,7 +35,7 @@ import math
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,17 +43,15 @@ import numpy as np
 from flightmath.camera import CameraParams
 from flightmath.mavlink_codec import make_codec
 from flightmath.params import from_dict, load
-from flightmath.vehicle import GRAVITY_M_S2, Vehicle
+from flightmath.vehicle import Vehicle
 
-from .control import odometry
-from .control.flow_control import (FlowControlState, FlowGains, climb, height_scale, hover,
-                                   landing, scheduled_landing_gain)
-from .control.thrust_vector import attitude_from_thrust_vector
-from .flight import FlightLoop
+from .control.flow_control import FlowControlState, FlowGains, height_scale, scheduled_landing_gain
+from .flight.control import ControlContext, ControlState, flow_setpoint
+from .flight.perceive import FlowAttitude, flow_attitude, sonar_height_m
 from .flow.pipeline import FlowParams, FlowPipeline
 from .link.telemetry import AttitudeBuffer
 from .link.tlog import mavlink_packet_length
-from .mission import MissionParams
+from .mission import Law, MissionParams
 from .record import ANCHOR, Recording, RecordingError, open_recording
 
 
@@ -133,7 +131,7 @@ class RecordedTelemetry:
                 self.buffer.add_message(msg)
             self.fed += 1
 
-    # what FlightLoop._flow_attitude asks of its client
+    # what the flow attitude (groundstation.flight.perceive) asks of its client
     def rate_increment_vehicle_s(self, t0: float, t1: float):
         return self.buffer.rate_increment(t0, t1)
 
@@ -174,18 +172,6 @@ class _Prefetch:
 
     def close(self):
         self.pool.shutdown(wait=True, cancel_futures=True)
-
-
-class _FlowAttitude:
-    """The state :meth:`FlightLoop._flow_attitude` keeps, so the replay runs that very code."""
-
-    def __init__(self, client):
-        self.client = client
-        self._q_flow = None
-        self._t_flow = None
-
-    def __call__(self, t_frame: float, q_observer):
-        return FlightLoop._flow_attitude(self, t_frame, q_observer)
 
 
 # -- options ----------------------------------------------------------------------------------
@@ -262,20 +248,16 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
         telemetry.configure(gains=gains)
     problems = list(rec.problems) + ([tel_in.problem] if tel_in.problem else [])
     pipeline = FlowPipeline(camera, flow)
-    flow_att = _FlowAttitude(tel_in)
     lag = float(m.get("attitude_lag_s", 0.0))
-    max_tilt = math.radians(float(m["max_tilt_deg"]))
-    mass = vehicle.mass_kg
-    t_min, t_max = 0.1 * mass * GRAVITY_M_S2, 0.9 * vehicle.max_collective_thrust_n
+    ctx = ControlContext(vehicle, gains, mission, math.radians(float(m["max_tilt_deg"])))
     att_err = []          # reconstruction check: rebuilt vs recorded attitude to the pipeline
     sonar_err = []
     wanted = [r["frame_seq"] for r in rec.rows if r["frame_seq"] is not None
               and (r["pipeline"] or telemetry is not None)]
     frames = _Prefetch(rec, wanted)
     try:
-        out, cut_at = _steps(rec, tel_in, frames, pipeline, flow_att, lag, max_tilt, mass, t_min,
-                             t_max, gains, mission, vehicle, telemetry, inputs, problems,
-                             att_err, sonar_err)
+        out, cut_at = _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs,
+                             problems, att_err, sonar_err)
     finally:
         frames.close()
     wall = time.perf_counter() - start
@@ -289,13 +271,12 @@ def replay(folder, *, gains: FlowGains | None = None, flow: FlowParams | None = 
     return ReplayResult(out, summary, problems)
 
 
-def _steps(rec, tel_in, frames, pipeline, flow_att, lag, max_tilt, mass, t_min, t_max, gains,
-           mission, vehicle, telemetry, inputs, problems, att_err, sonar_err):
-    """The flight loop's per-frame work again, step by step (see :func:`replay`)."""
-    ctrl = FlowControlState(np.zeros(3))
-    sat = (False, False, False)
-    last_flow_t = None
-    odo, odo_h0 = None, math.nan
+def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems, att_err,
+           sonar_err):
+    """The flight loop's per-frame work again, step by step (see :func:`replay`): the
+    loop's own perceive and control functions on the recorded telemetry and frames."""
+    cs = ControlState()
+    flow_att = None
     prev_law = None
     out = []
     cut_at = None
@@ -316,43 +297,36 @@ def _steps(rec, tel_in, frames, pipeline, flow_att, lag, max_tilt, mass, t_min, 
             if att is None and inputs == "tlog":
                 problems.append(f"step {r['step']}: no attitude at {r['t_frame_s']:.3f} s in "
                                 f"the tlog; the recorded one is used")
-            q_rebuilt = None if att is None else flow_att(r["t_frame_s"], att[0])
+            q_rebuilt = None
+            if att is not None:
+                dq = None if flow_att is None else \
+                    tel_in.buffer.rate_increment(flow_att.t_vehicle_s, r["t_frame_s"])
+                q_rebuilt = flow_attitude(flow_att, dq, att[0], r["t_frame_s"]).q
             q_flow = recorded_q if inputs == "table" or q_rebuilt is None else q_rebuilt
-            flow_att._q_flow, flow_att._t_flow = q_flow, r["t_frame_s"]
+            flow_att = FlowAttitude(q_flow, r["t_frame_s"])
             if q_rebuilt is not None:
                 att_err.append(_angle_deg(q_rebuilt, recorded_q))
             image = frames.get(r["frame_seq"])
             est = pipeline.process(image, r["t_frame_s"], q_flow)
         elif r["frame_seq"] is not None and telemetry is not None:
             image = frames.get(r["frame_seq"])
-        law = r["law"]
-        if law is not None and prev_law is None:
-            ctrl = FlowControlState(np.zeros(3))            # as FlightLoop._execute("flow")
+        law = None if r["law"] is None else Law(r["law"])
+        if law is not None and prev_law is None:       # as the control stage's FLOW command
+            cs = replace(cs, ctrl=FlowControlState(np.zeros(3)))
         prev_law = law
+        cs = replace(cs, law=law, yaw_hold_rad=r["yaw_hold_rad"])
         valid = bool(est is not None and est.valid)
         u = sp = None
         h = math.nan
         if r["on_flow"] and valid:
-            dt = 1.0 / 25.0 if last_flow_t is None else min(max(est.t_s - last_flow_t, 1e-3), 0.2)
-            last_flow_t = est.t_s
-            h = FlightLoop._sonar_height_m(tel_in.latest.get("DISTANCE_SENSOR"))
+            h = sonar_height_m(tel_in.latest.get("DISTANCE_SENSOR"))
             flown_h = math.nan if r["sonar_h_m"] is None else r["sonar_h_m"]
             if r["u_x"] is not None and (flown_h == flown_h or h == h):
                 sonar_err.append(abs(flown_h - h) if flown_h == flown_h and h == h else math.inf)
             if inputs == "table" and r["u_x"] is not None:
                 h = flown_h                  # the height the flight's law was given
-            if law == "climb":
-                u, ctrl = climb(ctrl, est.w_ned, dt, mass, gains, sat, h, mission.takeoff_height_m)
-            else:
-                fn = landing if law == "land" else hover
-                u, ctrl = fn(ctrl, est.w_ned, dt, mass, gains, sat, h)
-            sp = attitude_from_thrust_vector(u, r["yaw_hold_rad"], max_tilt, t_min, t_max)
-            sat = sp.saturated_axes
-            if odo is None:
-                odo, odo_h0 = odometry.start(est.t_s, est.w_ned), h
-            else:
-                odo = odometry.update(odo, est.t_s, est.w_ned)
-        row = _compare(r, est, u, sp, ctrl, gains, law, h, odo, odo_h0)
+            cs, u, sp = flow_setpoint(cs, est, h, ctx)
+        row = _compare(r, est, u, sp, cs.ctrl, ctx.gains, law, h, cs.odo, cs.odo_h0_m)
         out.append(row)
         if telemetry is not None:
             _draw(telemetry, r, row, image if r["frame_seq"] is not None else None, est)

@@ -47,7 +47,7 @@ from flightmath.vehicle import Vehicle
 
 from .config import load_groundstation_config
 from .control.flow_control import FlowGains
-from .mission import MissionParams, Phase
+from .mission import MissionParams, Operator, Phase
 
 PROG = "groundstation run"
 _SITL_SPEC = re.compile(r"^sitl:[^:]+:\d+$")
@@ -255,7 +255,7 @@ def fly(loop, client, keys, interrupts: Interrupts, max_time_s: float | None,
                 _say("Ctrl-C again: exit now")
                 break
             flight.request_stop("ctrl-c")
-            loop.operator = "abort"
+            loop.request(Operator.ABORT)
             _say("Ctrl-C: abort (the vehicle's LAND mode); the program ends once it is down, "
                  "Ctrl-C again to exit now")
         if max_time_s is not None and time.monotonic() - flight.started_s >= max_time_s:
@@ -276,7 +276,7 @@ def _video_ended(loop, flight: Flight) -> None:
     """No more frames (end of a file): abort, and pace the loop, which no read paces now."""
     if flight.stop is None:
         _say("the video source has ended: abort")
-        loop.operator = "abort"
+        loop.request(Operator.ABORT)
         flight.request_stop("video ended")
     time.sleep(1.0 / 25.0)
 

@@ -16,8 +16,6 @@ frame (the old flight log: ~0.36 kB a frame traced, ~0.5 MB here) fails
 the bound by far.
 """
 import gc
-import queue
-import threading
 import tracemalloc
 from types import SimpleNamespace
 
@@ -35,6 +33,7 @@ from groundstation.flight import FLIGHT_LOG_ROWS, FlightLog, FlightLoop
 from groundstation.link.client import VehicleClient
 from groundstation.mission import MissionParams
 from groundstation.video.sources import Frame
+from tests.fake_vehicle import FakeLink, SteppedClock
 
 RING = 300                   # the flight log's ring in the test (the default: FLIGHT_LOG_ROWS)
 BOUND_BYTES = 64 * 1024      # still allocated after the second stretch, less what the first left
@@ -56,42 +55,6 @@ def _growth(run, warmup: int, n: int) -> int:
         return tracemalloc.get_traced_memory()[0] - before
     finally:
         tracemalloc.stop()
-
-
-class SteppedClock:
-    def __init__(self):
-        self.t = 1000.0
-
-    def __call__(self):
-        return self.t
-
-
-class FakeLink:
-    """A transport: what the test writes is what the client reads; what the client writes is kept
-    until the fake vehicle reads it."""
-
-    def __init__(self):
-        self.rx: queue.SimpleQueue = queue.SimpleQueue()
-        self.tx = bytearray()
-        self.lock = threading.Lock()
-
-    def read(self, n, timeout_s):
-        try:
-            return self.rx.get(timeout=timeout_s)
-        except queue.Empty:
-            return b""
-
-    def write(self, buf):
-        with self.lock:
-            self.tx += buf
-
-    def take_tx(self) -> bytes:
-        with self.lock:
-            out, self.tx = bytes(self.tx), bytearray()
-        return out
-
-    def close(self):
-        pass
 
 
 class FakeVehicle:

@@ -532,6 +532,19 @@ class VehicleClient:
         with self._cond:
             return self._telemetry.at_vehicle_time(t_vehicle_s)
 
+    def wait_attitude_at_vehicle_s(self, t_vehicle_s: float, timeout_s: float):
+        """:meth:`attitude_at_vehicle_s`, waiting up to ``timeout_s`` (real time)
+        for the telemetry that covers the instant (it may still be on the radio).
+        Woken by each message the reader handles; ``timeout_s`` 0 does not wait."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                att = self._telemetry.at_vehicle_time(t_vehicle_s)
+                remaining = deadline - time.monotonic()
+                if att is not None or remaining <= 0.0:
+                    return att
+                self._cond.wait(remaining)
+
     def rate_increment_vehicle_s(self, t0_vehicle_s: float, t1_vehicle_s: float):
         """Body rotation between two vehicle times from the reported rates alone."""
         with self._cond:

@@ -195,19 +195,25 @@ def test_no_heartbeat_names_the_port_and_leaves_no_tlog(capsys, tmp_path):
 
 
 # -- the pieces ------------------------------------------------------------------------------
-class _LoopStub:
-    """Records every value given to ``operator``, as FlightLoop would read them."""
+def _real_loop():
+    """A real FlightLoop with nothing attached: ``request`` needs no link, and what it
+    queued is what the loop's next perceive step hands the mission."""
+    import flowland_configs
+    from flightmath.params import load
+    from flightmath.vehicle import Vehicle
+    from groundstation.control.flow_control import FlowGains
+    from groundstation.flight import FlightLoop
+    from groundstation.mission import MissionParams
+    vehicle = load(flowland_configs.path("vehicle.toml"), Vehicle)
+    return FlightLoop(None, None, None, vehicle, FlowGains(), MissionParams())
 
-    def __init__(self):
-        self.received: list[str] = []
 
-    @property
-    def operator(self):
-        return self.received[-1] if self.received else None
-
-    @operator.setter
-    def operator(self, value):
-        self.received.append(value)
+def _queued(loop) -> list[str]:
+    """Everything the operator queued so far, in order (taken off the queue)."""
+    q, out = loop.perceiver.operator, []
+    while not q.empty():
+        out.append(q.get_nowait())
+    return out
 
 
 def _wait(predicate, timeout_s: float = 3.0) -> bool:
@@ -220,7 +226,7 @@ def _wait(predicate, timeout_s: float = 3.0) -> bool:
 
 
 def test_keyboard_operator_reads_lines_from_a_pipe():
-    loop, (r, w) = _LoopStub(), os.pipe()
+    loop, (r, w) = _real_loop(), os.pipe()
     out = _Lines()
     with open(r, "r") as stream:
         keys = KeyboardOperator(loop, stream=stream, out=out, poll_s=0.02)
@@ -229,20 +235,20 @@ def test_keyboard_operator_reads_lines_from_a_pipe():
             os.write(w, b"hold\nx\n")
             assert _wait(lambda: any("'x' is not a command" in ln for ln in out.lines))
             os.write(w, b"a\n")
-            assert _wait(lambda: len(loop.received) == 2)
+            assert _wait(lambda: loop.perceiver.operator.qsize() == 2)
             os.close(w)
         assert not keys._thread.is_alive()
-    assert loop.received == ["hold", "abort"]
+    assert _queued(loop) == ["hold", "abort"]
     assert keys.history == ["hold", "abort"] and not keys.quit.is_set()
     assert "hold, land, abort, disarm" in out.lines[0]          # the help comes first
 
 
 def test_keyboard_quit_aborts_and_asks_to_end():
-    loop = _LoopStub()
+    loop = _real_loop()
     keys = KeyboardOperator(loop, stream=_NoFd(), out=_Lines())
     assert keys.handle("q") == "abort" and keys.quit.is_set()
     assert keys.handle("  D ") == "disarm" and keys.handle("") is None
-    assert loop.received == ["abort", "disarm"]
+    assert _queued(loop) == ["abort", "disarm"]
 
 
 class _Lines:
@@ -291,7 +297,7 @@ def test_keyboard_operator_on_a_terminal_takes_single_keys_and_restores_it():
     master, slave = os.openpty()
     try:
         before = termios.tcgetattr(slave)
-        loop, out = _LoopStub(), _Lines()
+        loop, out = _real_loop(), _Lines()
         with open(slave, "r", closefd=False) as stream:
             with pytest.raises(RuntimeError):
                 with KeyboardOperator(loop, stream=stream, out=out, poll_s=0.02) as keys:
@@ -301,7 +307,7 @@ def test_keyboard_operator_on_a_terminal_takes_single_keys_and_restores_it():
                     assert _wait(lambda: any("'z' is not a command" in ln for ln in out.lines))
                     raise RuntimeError("the flight loop failed")
         assert termios.tcgetattr(slave) == before
-        assert loop.received == ["hold"]
+        assert _queued(loop) == ["hold"]
         assert "keys: h hold" in out.lines[0]
     finally:
         os.close(master)
