@@ -42,3 +42,31 @@ def correct(m_tilde, k, b) -> np.ndarray:
     # Solve rather than invert: K is triangular and well conditioned, but this
     # also works for any invertible K a calibration fit returns.
     return np.linalg.solve(np.asarray(k, dtype=float), d.T).T
+
+
+# ----------------------------------------------------------------- the calibration as parameters
+# One definition for both sides: the firmware's parameter table and the ground station's
+# collector and fit check.  Fields as firmware.toml's [mag_calibration] names them.
+CALIBRATION_FIELDS = ("scale", "misalignment_rad", "offset_gauss")
+# The vehicle parameters that carry them, per axis X, Y, Z: E (scale), rho (rad), xi (gauss).
+CALIBRATION_PARAMS: dict[str, tuple[str, str, str]] = {
+    field: tuple(f"MAGCAL_{sym}_{axis}" for axis in "XYZ")
+    for field, sym in zip(CALIBRATION_FIELDS, ("E", "RHO", "XI"))}
+# What a calibration may hold, as flightmath.params.spec bounds (gt/ge, le/lt): a scale
+# near 0 would make K_m singular; beyond these the fit is degenerate, not a magnetometer.
+CALIBRATION_LIMITS: dict[str, dict[str, float]] = {
+    "scale": {"gt": 0.1, "le": 10.0},
+    "misalignment_rad": {"ge": -0.5, "le": 0.5},
+    "offset_gauss": {"ge": -2.0, "le": 2.0},
+}
+
+
+def calibration_limit_problem(field: str, value: float) -> str | None:
+    """Why ``value`` may not be ``field``'s (e.g. ``"outside (0.1, 10]"``), or None."""
+    lim = CALIBRATION_LIMITS[field]
+    lo_open, lo = ("gt" in lim), lim.get("gt", lim.get("ge"))
+    hi_open, hi = ("lt" in lim), lim.get("lt", lim.get("le"))
+    ok = ((value > lo) if lo_open else (value >= lo)) and ((value < hi) if hi_open else (value <= hi))
+    if ok:
+        return None
+    return f"outside {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"

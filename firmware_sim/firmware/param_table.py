@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightmath import atomic_file
+from flightmath.magnetometer_model import CALIBRATION_FIELDS, CALIBRATION_PARAMS
 from flightmath.params import ConfigError, _convert, from_dict, to_dict
 
 from .config import FirmwareParams
@@ -83,10 +84,9 @@ for _name, _f in (("LAND_SPEED", "descent_rate_m_s"), ("LAND_SPEED_LOW", "final_
                   ("LAND_ALT_LOW", "final_height_m"), ("LAND_TD_ALT", "touchdown_height_m"),
                   ("LAND_TD_HOLD", "touchdown_hold_s")):
     _add(_name, f"land.{_f}")
-for _i, _axis in enumerate("XYZ"):
-    _add(f"MAGCAL_E_{_axis}", "mag_calibration.scale", _i)
-    _add(f"MAGCAL_RHO_{_axis}", "mag_calibration.misalignment_rad", _i)
-    _add(f"MAGCAL_XI_{_axis}", "mag_calibration.offset_gauss", _i)
+for _i in range(3):                       # MAGCAL_E_X, MAGCAL_RHO_X, MAGCAL_XI_X, MAGCAL_E_Y, ...
+    for _f in CALIBRATION_FIELDS:
+        _add(CALIBRATION_PARAMS[_f][_i], f"mag_calibration.{_f}", _i)
 _add("FS_SETPT_TMO", "failsafe.setpoint_timeout_s")
 _add("FS_GCS_TMO", "failsafe.gcs_timeout_s")
 _add("FS_RCOVR_TMO", "failsafe.rc_override_timeout_s")

@@ -31,8 +31,9 @@ How the fit runs, and why:
 4. **Refuse a degenerate fit.**  The parameter covariance
    ``s^2 (J^T J)^-1`` at the solution gives each parameter's standard error; a
    singular ``J`` or a standard error above :data:`MAX_STD` means the readings
-   do not pin the parameter down.  A solution outside the bounds the firmware's
-   schema accepts (:data:`FIRMWARE_BOUNDS`) is refused too.
+   do not pin the parameter down.  A solution outside what a calibration may
+   hold (:data:`flightmath.magnetometer_model.CALIBRATION_LIMITS`, the firmware's
+   bounds) is refused too.
 
 ``hard_iron=True`` is the thesis's special case ``K_m = I``: only ``xi`` is
 written.  Its fit is a sphere with a free radius (the readings' radius is
@@ -48,7 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from flightmath.magnetometer_model import correct, soft_iron_matrix
+from flightmath.magnetometer_model import (CALIBRATION_LIMITS, calibration_limit_problem, correct,
+                                          soft_iron_matrix)
 
 MIN_SAMPLES = 1000          # thesis 3.2.2: "at least 1000 samples"
 COVERAGE_BINS = 100         # equal-area cells on the sphere of directions
@@ -57,9 +59,6 @@ MIN_COVERAGE = 0.5          # fraction of cells (half the sphere of directions)
 MAX_STD = {"scale": 0.01, "misalignment_rad": 0.01, "offset_gauss": 0.005}
 MAX_CONDITION = 1e8         # of the Jacobian at the solution
 MAX_EVALUATIONS = 100       # a well-posed fit from the algebraic start takes < 10
-# What firmware_sim/firmware/config.py MagCalibration accepts (a test keeps them equal).
-FIRMWARE_BOUNDS = {"scale": (0.1, 10.0), "misalignment_rad": (-0.5, 0.5),
-                   "offset_gauss": (-2.0, 2.0)}
 
 
 class CalibrationError(ValueError):
@@ -293,11 +292,11 @@ def _check_determined(stderr: MagCalibration, cond: float, hard_iron: bool) -> N
 
 
 def _check_bounds(cal: MagCalibration) -> None:
-    for name, (lo, hi) in FIRMWARE_BOUNDS.items():
+    for name in CALIBRATION_LIMITS:
         for i, v in enumerate(getattr(cal, name)):
-            if not lo <= v <= hi:
-                raise CalibrationError(f"degenerate fit: {name}[{i}] = {v:.4g} is outside "
-                                       f"[{lo:g}, {hi:g}], which the firmware accepts")
+            if (problem := calibration_limit_problem(name, v)) is not None:
+                raise CalibrationError(f"degenerate fit: {name}[{i}] = {v:.4g} is {problem}, "
+                                       "what the firmware accepts")
 
 
 def describe(result: FitResult) -> str:

@@ -21,12 +21,11 @@ import time
 
 import numpy as np
 
+from flightmath.magnetometer_model import CALIBRATION_FIELDS, CALIBRATION_PARAMS
+
 from .mag import MIN_COVERAGE, MIN_SAMPLES, CalibrationError, MagCalibration, sample_coverage
 
-AXES = "XYZ"
-PARAM_NAMES = {"scale": [f"MAGCAL_E_{a}" for a in AXES],
-               "misalignment_rad": [f"MAGCAL_RHO_{a}" for a in AXES],
-               "offset_gauss": [f"MAGCAL_XI_{a}" for a in AXES]}
+PARAM_NAMES = CALIBRATION_PARAMS          # {"scale": ("MAGCAL_E_X", ...), ...}
 MAG_RATE_HZ = 50.0
 
 
@@ -59,7 +58,7 @@ def read_vehicle_calibration(client, timeout_s: float = 3.0) -> MagCalibration:
                 client.target_system, client.target_component, n.encode(), -1))
         time.sleep(0.2)
     return MagCalibration(*(tuple(float(have[n]) for n in PARAM_NAMES[f])
-                            for f in ("scale", "misalignment_rad", "offset_gauss")))
+                            for f in CALIBRATION_FIELDS))
 
 
 class SampleSink:

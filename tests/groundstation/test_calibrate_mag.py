@@ -7,12 +7,12 @@ return those parameters (the truth), not merely something self-consistent.
 """
 import dataclasses
 import math
-import typing
 
 import numpy as np
 import pytest
 
-from flightmath.magnetometer_model import THUNDER_BAY_FIELD_NED_GAUSS, soft_iron_matrix
+from flightmath.magnetometer_model import (CALIBRATION_FIELDS, CALIBRATION_LIMITS,
+                                          THUNDER_BAY_FIELD_NED_GAUSS, soft_iron_matrix)
 from groundstation import cli
 from groundstation.calibrate import mag, mag_csv
 
@@ -126,14 +126,41 @@ def test_matrix_parameters_round_trip():
         assert np.allclose(back.scale, e) and np.allclose(back.misalignment_rad, rho)
 
 
-def test_bounds_match_the_firmware_schema():
-    from firmware_sim.firmware.config import MagCalibration
-    for f in dataclasses.fields(MagCalibration):
-        md = f.metadata
-        lo = md["gt"] if md["gt"] is not None else md["ge"]
-        hi = md["le"] if md["le"] is not None else md["lt"]
-        assert mag.FIRMWARE_BOUNDS[f.name] == (lo, hi), f.name
-    assert set(mag.FIRMWARE_BOUNDS) == set(typing.get_type_hints(MagCalibration))
+@pytest.mark.parametrize("field", CALIBRATION_FIELDS)
+def test_what_the_fit_refuses_the_vehicle_refuses_and_the_rest_it_takes(field):
+    """At every limit of every field, just inside, on it and just outside: the fit check
+    passes exactly the values the firmware takes when the collector's --send sets them
+    as parameters, and each parameter lands in the field and axis it names."""
+    from firmware_sim import configs
+    from firmware_sim.firmware.param_table import with_value
+    from flightmath.params import ConfigError
+    from groundstation.calibrate.mag_collect import calibration_params
+    params = configs.load_firmware()
+    checked = 0
+    for edge in CALIBRATION_LIMITS[field].values():
+        for value in (math.nextafter(edge, -math.inf), edge, math.nextafter(edge, math.inf)):
+            for axis in range(3):
+                vals = list(getattr(mag.MagCalibration(), field))
+                vals[axis] = value
+                cal = dataclasses.replace(mag.MagCalibration(), **{field: tuple(vals)})
+                try:
+                    mag._check_bounds(cal)
+                    fit_ok = True
+                except mag.CalibrationError as exc:
+                    assert f"{field}[{axis}]" in str(exc)
+                    fit_ok = False
+                fw, vehicle_ok = params, True
+                try:
+                    for name, v in calibration_params(cal).items():
+                        fw = with_value(fw, name, v)
+                except ConfigError:
+                    vehicle_ok = False
+                assert fit_ok == vehicle_ok, (field, axis, value)
+                if vehicle_ok:
+                    assert getattr(fw.mag_calibration, field) == tuple(vals)
+                checked += fit_ok
+    # Per edge and axis: two values pass where the edge itself is allowed, one where it is not.
+    assert checked == 3 * sum(1 if k in ("gt", "lt") else 2 for k in CALIBRATION_LIMITS[field])
 
 
 # ----------------------------------------------------------------- files and CLI
