@@ -110,24 +110,29 @@ class SigningCodec(MAVLink):
         self.seq = (self.seq + 1) % 256
         return data
 
+    def decode(self, msgbuf):
+        """pymavlink's ``decode``, except that an id we have no CRC_EXTRA for is an
+        error: it cannot be checked, and on a noisy link it is far more likely
+        corruption than a real message.  (Robust parsing turns it into BAD_DATA.)"""
+        m = super().decode(msgbuf)
+        if m.get_type().startswith("UNKNOWN_"):
+            raise MAVError("unknown message id: not verifiable")
+        return m
+
     def parse_char(self, c):
-        self.buf.extend(c)
-        self.total_bytes_received += len(c)
-        m = self._MAVLink__parse_char_legacy()
-        if m is not None and m.get_type().startswith("UNKNOWN_"):
-            # An id we have no CRC_EXTRA for cannot be checked: on a noisy
-            # link it is far more likely corruption than a real message.
-            m = mavlink.MAVLink_bad_data(m.get_msgbuf(), "unknown message id: not verifiable")
+        """pymavlink's ``parse_char``, then the resync: a frame that started with a
+        marker but did not decode (bad CRC, bad flags, unknown id; not a bad
+        signature) gives back all its bytes after the marker, to be scanned again.
+
+        Only public parts of pymavlink are used: ``parse_char``, ``decode``, the
+        parse buffer ``buf``/``buf_index`` and BAD_DATA's ``data``/``reason``."""
+        m = super().parse_char(c)
         if (m is not None and m.get_type() == "BAD_DATA" and len(m.data) > 1
                 and m.data[0] in (mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2)
-                and "signature" not in m.reason):
-            self.buf_index -= len(m.data) - 1
-        if m is not None:
-            self.total_packets_received += 1
-            if self.callback is not None:
-                self.callback(m, *self.callback_args, **self.callback_kwargs)
-        if self.buf_index != 0 and self.buf_len() == 0:
-            self.buf = bytearray()
+                and "signature" not in str(m.reason)):
+            # The frame's bytes were consumed (and the buffer possibly emptied): put
+            # back all but its marker in front of what is still unread.
+            self.buf = bytearray(m.data[1:]) + self.buf[self.buf_index:]
             self.buf_index = 0
         return m
 

@@ -111,6 +111,38 @@ def test_resync_recovers_every_intact_packet_after_byte_loss():
     assert total_ours > total_stock
 
 
+def test_a_frame_that_swallows_the_next_packet_gives_it_back():
+    """A corrupt length byte claims the whole next packet, to the end of what has
+    arrived: the stock parser drops both, ours keeps the genuine one; an id outside
+    the dialect is BAD_DATA too, and the packet after it is found."""
+    tx = make_codec(1, 1)
+    hb = tx.encode(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))
+    att = tx.encode(mavlink.MAVLink_attitude_message(7, 0.1, 0.2, 0.3, 0, 0, 0))
+    bad = bytearray(hb)
+    bad[1] = len(hb) - 12 + len(att)          # payload length claims the attitude packet too
+    stock = MAVLink(None, srcSystem=255, srcComponent=190)
+    stock.robust_parsing = True
+    assert [m.get_type() for m in stock.parse_buffer(bytes(bad) + att)] == ["BAD_DATA"]
+    got = make_codec(255, 190).parse_buffer(bytes(bad) + att)
+    assert [m.get_type() for m in got if m.get_type() != "BAD_DATA"] == ["ATTITUDE"]
+    assert got[-1].time_boot_ms == 7
+
+    unknown = bytearray(hb)
+    unknown[7:10] = b"\xee\xee\x00"           # message id 0x00eeee: not in the dialect
+    rx = make_codec(255, 190)
+    got = rx.parse_buffer(bytes(unknown) + att)
+    assert got[0].get_type() == "BAD_DATA" and "unknown message id" in got[0].reason
+    assert [m.get_type() for m in got[1:] if m.get_type() != "BAD_DATA"] == ["ATTITUDE"]
+
+
+def test_only_public_pymavlink_api_is_used():
+    """pymavlink is not pinned: a name-mangled private method (``_MAVLink__...``)
+    could vanish in any release, so the codec must not reach for one."""
+    import inspect
+    import flightmath.mavlink_codec as codec
+    assert "_MAVLink__" not in inspect.getsource(codec)
+
+
 def test_encode_advances_the_sequence_number():
     tx, rx = make_codec(1, 1), make_codec(255, 190)
     hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3)
