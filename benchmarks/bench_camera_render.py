@@ -82,17 +82,17 @@ def main() -> None:
 
     # References.  The lens maps as OpenCV fixed point, from the renderer's tables.
     w, h = params.width_px, params.height_px
-    map_x = (np.arange(w, dtype=np.float32) + cam._dx.reshape(h, w) * cam._dinv).astype(np.float32)
-    map_y = (np.arange(h, dtype=np.float32)[:, None] + cam._dy.reshape(h, w) * cam._dinv).astype(np.float32)
+    map_x = (np.arange(w, dtype=np.float32) + cam.rays.dx.reshape(h, w) * cam.rays.inv).astype(np.float32)
+    map_y = (np.arange(h, dtype=np.float32)[:, None] + cam.rays.dy.reshape(h, w) * cam.rays.inv).astype(np.float32)
     map1, map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
     cw, ch = cam.canvas_size
     p_f, q_f = poses["floor"]
-    k, m, _, _ = cam._floor_level(cam.r_camera_from_ned(q_f), p_f)
-    tex = cam._floor.levels[k]
+    k, m, _, _ = cam.planes.floor_level(cam.r_camera_from_ned(q_f), p_f)
+    tex = cam.textures.floor.levels[k]
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     canvas = cv2.warpPerspective(tex, m, (cw, ch), flags=flags, borderMode=cv2.BORDER_REPLICATE)
     cam.render(p_h, q_h, 0.0, plat)                              # leaves the hover maps
-    atlas = cam._atlas.image
+    atlas = cam.textures.atlas.image
     amx, amy = cam._mx.reshape(h, w).copy(), cam._my.reshape(h, w).copy()
 
     def bare_warp_plus_remap():

@@ -88,20 +88,30 @@ def test_lsq_flow_matches_truth_on_rendered_frames(camera, scenario):
 
 
 def test_print_table_of_both_estimators(camera):
-    rows = []
+    """Prints both estimators' errors per scenario, and holds the cap integral (the lsq one
+    is held above) to the truth: at least one valid estimate per scenario (at 15 deg tilt
+    the cap mostly leaves the field of view), lateral error within the lsq bound, vertical
+    within twice its relative bound (measured: at most 0.067 1/s, combined motion)."""
+    rows, failures = [], []
     for name, *args in SCENARIOS:
         line = [f"{name:<42}"]
         for est in ("lsq", "cap"):
             errs, truths, invalid = run_scenario(camera, *args, est)
             if len(errs) == 0:
                 line.append(f"{'invalid (' + str(invalid) + ')':>26}")
-            else:
-                rms = np.sqrt((errs ** 2).mean(axis=0))
-                line.append(" ".join(f"{e:8.4f}" for e in rms) + (f" ({invalid} inv)" if invalid else ""))
+                if est == "cap":
+                    failures.append((name, "no valid estimate"))
+                continue
+            rms = np.sqrt((errs ** 2).mean(axis=0))
+            line.append(" ".join(f"{e:8.4f}" for e in rms) + (f" ({invalid} inv)" if invalid else ""))
+            mag = np.linalg.norm(truths, axis=1).mean()
+            if est == "cap" and not (max(rms[0], rms[1]) <= 0.05 * mag + 0.01
+                                     and rms[2] <= 0.20 * mag + 0.02):
+                failures.append((name, rms, mag))
         rows.append("  ".join(line))
     print("\nscenario                                   lsq rms err x y z (1/s)     cap rms err x y z (1/s)")
     print("\n".join(rows))
-    assert len(rows) == len(SCENARIOS)
+    assert not failures, failures
 
 
 def test_textureless_black_and_foreign_frames_are_invalid(camera):

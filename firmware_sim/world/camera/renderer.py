@@ -1,0 +1,177 @@
+"""The camera that assembles the rest: :class:`Camera` renders the view from the true pose
+(:meth:`Camera.render`) and captures frames with the realism switches (:meth:`Camera.expose`,
+:meth:`Camera.capture`).
+
+A frame: the planes packed for this pose (:meth:`.planes.Planes.frame_params`), the segments
+classified, per pixel where to sample the atlas (:func:`.kernels.map_kernel`), one
+``cv2.remap`` (bilinear) of the atlas, the edge pixels re-rendered (:func:`.kernels.fix_edges`),
+then the shadow, drift and noise in one more pass (:func:`.kernels.finish_kernel`).  Motion
+blur is the mean of ``blur_samples`` sub-frame renders across ``exposure_s``, the poses
+extrapolated back from the end of exposure with the true velocity and body rate; a dropped
+frame (``drop_prob``) is not returned but its ``seq`` is used, so the receiver sees a gap.
+A frame's ``t_capture_s`` is the middle of its exposure, in sim time.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from flightmath.camera import CameraParams
+from flightmath.quaternion import integrate
+
+from .atlas import Textures
+from .effects import Drift, gaussian_poly
+from .kernels import (ND, NOISE_TERMS, P_LEN, SHADOW_SAMPLES, classify_segments, finish_kernel,
+                      fix_edges, lines_vector, map_kernel, shadow_touch)
+from .planes import Planes
+from .rays import PixelRays
+from .scene import Frame, SceneParams
+
+
+class Camera:
+    """Renders the downward camera's view from the true pose."""
+
+    def __init__(self, camera: CameraParams, scene: SceneParams = SceneParams(),
+                 rng: np.random.Generator | None = None):
+        self.camera, self.scene = camera, scene
+        self.rng = np.random.default_rng(0) if rng is None else rng
+        self.rays = PixelRays(camera)
+        self.canvas_size, self.k_canvas = self.rays.canvas_size, self.rays.k_canvas
+        n_seg = self.rays.n_segments
+        self._cls = np.zeros(n_seg, np.uint8)
+        self._cls_for = None                 # the deck lines self._cls was classified with
+        self._touch = np.ones(n_seg, np.uint8)
+        self._shadow_f = np.ones((SHADOW_SAMPLES, n_seg), np.float32)
+        self.textures = Textures(scene)
+        self.planes = Planes(camera, scene, self.rays, self.textures)
+        n = camera.width_px * camera.height_px
+        self._mx, self._my = np.empty(n, np.float32), np.empty(n, np.float32)
+        self._mixed = np.empty(n, np.uint8)
+        self._noise_poly = gaussian_poly(scene.effects.noise_sigma_grey)
+        self._no_noise_poly = tuple(np.float32(0.0) for _ in range(NOISE_TERMS))
+        self._no_noise = np.zeros(n, np.uint8)
+        self._zero_params = np.zeros(P_LEN, np.float32)
+        self._no_lines = lines_vector(None, ND)
+        self._drift = Drift(scene.effects)
+        self.seq = 0
+        self.counters = {"captured": 0, "dropped": 0}
+
+    def r_camera_from_ned(self, q_body_to_ned) -> np.ndarray:
+        return self.planes.r_camera_from_ned(q_body_to_ned)
+
+    # ---- rendering --------------------------------------------------------------------
+    def _plain(self, params) -> np.ndarray:
+        """The image without shadow or sensor effects (uint8, flat)."""
+        w, h = self.camera.width_px, self.camera.height_px
+        if params is None:
+            return np.full(w * h, self.scene.background_grey, np.uint8)
+        P, DL, SL, atlas = params
+        r = self.rays
+        mx, my, mixed = self._mx, self._my, self._mixed
+        cls = self._cls
+        classify_segments(cls, r.seg_u, r.seg_v, r.seg_r, DL, SL)
+        self._cls_for = DL
+        map_kernel(mx, my, mixed, r.dx, r.dy, r.inv, r.w64, P, DL, SL, cls,
+                   r.seg_start, r.seg_len, 0, len(cls))
+        img = cv2.remap(atlas.image, mx.reshape(h, w), my.reshape(h, w), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE).reshape(-1)
+        fix_edges(img, mixed, r.dx, r.dy, r.inv, r.w64, P, DL, SL, atlas.image,
+                  cls, r.seg_start, r.seg_len)
+        return img
+
+    def _finish(self, img, params, gain=1.0, beta=0.0, raw=None) -> np.ndarray:
+        """Shadow (from the pose in ``params``), then contrast, brightness and noise
+        (``raw``: one random byte a pixel, through :func:`.kernels.gauss`)."""
+        shadow = params is not None and self.scene.effects.shadow_depth > 0.0
+        if not (shadow or raw is not None or gain != 1.0 or beta != 0.0):
+            return img
+        r = self.rays
+        if shadow:
+            if self._cls_for is not params[1]:          # not classified by _plain for this pose
+                classify_segments(self._cls, r.seg_u, r.seg_v, r.seg_r, params[1], params[2])
+                self._cls_for = params[1]
+            P, DL = params[0], params[1]
+            shadow_touch(self._touch, self._shadow_f, self._cls, r.shadow_u, r.shadow_v, P,
+                         r.seg_len)
+        else:
+            P, DL = self._zero_params, self._no_lines
+        nc = self._noise_poly if raw is not None else self._no_noise_poly
+        if raw is None:
+            raw = self._no_noise
+        out = np.empty_like(img)
+        finish_kernel(out, img, r.dx, r.dy, r.inv, r.w64, P, DL, gain, beta,
+                      raw, nc, shadow, self._cls, self._touch, self._shadow_f, r.seg_start,
+                      r.seg_len)
+        return out
+
+    def render(self, position_ned_m, q_body_to_ned, t_s: float, platform=None) -> np.ndarray:
+        """The ideal image (shadow included, no sensor effects): uint8, height x width."""
+        params = self.planes.frame_params(position_ned_m, q_body_to_ned, t_s, platform)
+        img = self._finish(self._plain(params), params)
+        return img.reshape(self.camera.height_px, self.camera.width_px)
+
+    def warm_up(self, position_ned_m, q_body_to_ned, t_s: float, platform=None) -> None:
+        """Compile the render kernels at one pose (:mod:`firmware_sim.warmup`), noise
+        and drift paths included, without touching what a capture changes: no
+        random draw, no frame counter, no drift state."""
+        params = self.planes.frame_params(np.asarray(position_ned_m, dtype=float),
+                                          np.asarray(q_body_to_ned, dtype=float), t_s, platform)
+        img = self._plain(params)
+        self._finish(img, params, 1.01, 0.5, np.zeros(img.size, np.uint8))
+        self._finish(img, params)
+
+    # ---- capture ----------------------------------------------------------------------
+    def expose(self, position_ned_m, q_body_to_ned, velocity_ned_m_s, omega_body_rad_s,
+               t_end_s: float, platform=None) -> Frame | None:
+        """One frame whose exposure ends at ``t_end_s`` at the given pose; None if dropped."""
+        fx = self.scene.effects
+        frame_params = self.planes.frame_params
+        seq = self.seq
+        self.seq += 1
+        dropped = fx.drop_prob > 0.0 and self.rng.random() < fx.drop_prob
+        self._advance_drift(t_end_s)
+        if dropped:
+            self.counters["dropped"] += 1
+            return None
+        p = np.asarray(position_ned_m, dtype=float)
+        q = np.asarray(q_body_to_ned, dtype=float)
+        t_mid = t_end_s - 0.5 * fx.exposure_s
+        if fx.exposure_s > 0.0 and fx.blur_samples > 1:
+            v = np.asarray(velocity_ned_m_s, dtype=float)
+            om = np.asarray(omega_body_rad_s, dtype=float)
+            acc = np.zeros(self.camera.width_px * self.camera.height_px, np.float32)
+            for i in range(fx.blur_samples):
+                tau = fx.exposure_s * (i + 0.5) / fx.blur_samples
+                acc += self._plain(frame_params(p - v * tau, integrate(q, om, -tau),
+                                                t_end_s - tau, platform))
+            img = cv2.convertScaleAbs(acc, alpha=1.0 / fx.blur_samples).reshape(-1)
+            params = frame_params(p - v * (t_end_s - t_mid), integrate(q, om, t_mid - t_end_s),
+                                  t_mid, platform)
+        else:
+            params = frame_params(p, q, t_mid, platform)
+            img = self._plain(params)
+        gain, offset = self.drift
+        raw = None
+        if fx.noise_sigma_grey > 0.0:
+            # Raw 64-bit words of the generator's stream, as bytes (5x faster than .bytes()).
+            raw = self.rng.bit_generator.random_raw((img.size + 7) // 8).view(np.uint8)[:img.size]
+        img = self._finish(img, params, gain, 128.0 * (1.0 - gain) + offset, raw)
+        self.counters["captured"] += 1
+        return Frame(img.reshape(self.camera.height_px, self.camera.width_px), float(t_mid), seq)
+
+    def capture(self, world) -> Frame | None:
+        """The frame whose exposure ends now (``world.t_s``), from the world's true state."""
+        if world.truth is not None:
+            tr = world.truth
+            p, v, q, om = tr.position_ned_m[-1], tr.velocity_ned_m_s[-1], tr.q[-1], tr.omega_body_rad_s[-1]
+        else:
+            p, v, q, om = world.x[0:3], world.x[3:6], world.x[6:10], world.x[10:13]
+        return self.expose(p, q, v, om, world.t_s, world.platform)
+
+    def _advance_drift(self, t_s: float):
+        self._drift.advance(t_s, self.rng)
+
+    @property
+    def drift(self) -> tuple[float, float]:
+        """The current (contrast gain, brightness offset in grey levels)."""
+        return self._drift.value

@@ -1,0 +1,80 @@
+"""What the camera is told about the scene: the floor, the deck, the realism switches (the
+``[floor]``, ``[platform]`` and ``[effects]`` tables of a scene TOML), and the frame it
+returns."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flightmath.params import load, spec
+
+
+@dataclass(frozen=True)
+class FloorParams:
+    texture: str = spec("procedural", doc='"procedural" or an image file, tiled over the floor')
+    texel_m: float = spec(0.004, gt=1e-5, le=1.0, unit="m", doc="metres per texel")
+    size_px: int = spec(2048, ge=64, le=8192, unit="px", doc="procedural tile side")
+    seed: int = spec(0, ge=0, doc="procedural")
+    feature_min_m: float = spec(0.02, gt=0.0, le=100.0, unit="m", doc="shortest wavelength")
+    feature_max_m: float = spec(0.5, gt=0.0, le=100.0, unit="m", doc="longest wavelength")
+
+
+@dataclass(frozen=True)
+class DeckParams:
+    texture: str = spec("procedural", doc='"procedural" or an image file, stretched over the deck')
+    texel_m: float = spec(0.002, gt=1e-5, le=1.0, unit="m", doc="procedural: metres per texel")
+    seed: int = spec(1, ge=0, doc="procedural")
+    feature_min_m: float = spec(0.03, gt=0.0, le=100.0, unit="m", doc="shortest wavelength")
+    feature_max_m: float = spec(0.25, gt=0.0, le=100.0, unit="m", doc="longest wavelength")
+    side_grey: int = spec(90, ge=0, le=255, doc="the box sides below the deck")
+
+
+@dataclass(frozen=True)
+class EffectsParams:
+    noise_sigma_grey: float = spec(0.0, ge=0.0, le=100.0, doc="sensor noise std, grey levels")
+    drift_gain_sigma: float = spec(0.0, ge=0.0, le=1.0, doc="contrast gain std about 1")
+    drift_offset_sigma_grey: float = spec(0.0, ge=0.0, le=128.0, doc="brightness offset std")
+    drift_tau_s: float = spec(10.0, gt=0.0, le=1e4, unit="s", doc="drift time constant")
+    shadow_depth: float = spec(0.0, ge=0.0, le=1.0, doc="0: no shadow; 1: black")
+    shadow_semi_axes_m: tuple[float, ...] = spec((1.5, 0.4), length=2, gt=0.0, le=1e3, unit="m",
+                                                 doc="north, east semi-axes of the ellipse")
+    shadow_softness_m: float = spec(0.3, gt=0.0, le=100.0, unit="m", doc="width of the penumbra")
+    shadow_start_ned_m: tuple[float, ...] = spec((0.0, -3.0), length=2, ge=-1e4, le=1e4, unit="m",
+                                                 doc="centre (north, east) at t = 0")
+    shadow_velocity_ned_m_s: tuple[float, ...] = spec((0.0, 0.3), length=2, ge=-100.0, le=100.0,
+                                                      unit="m/s")
+    exposure_s: float = spec(0.0, ge=0.0, le=0.2, unit="s", doc="0: no motion blur")
+    blur_samples: int = spec(4, ge=1, le=32, doc="sub-frame renders across the exposure")
+    drop_prob: float = spec(0.0, ge=0.0, le=1.0, doc="probability a frame is lost")
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    floor: FloorParams = FloorParams()
+    platform: DeckParams = DeckParams()
+    effects: EffectsParams = EffectsParams()
+    background_grey: int = spec(128, ge=0, le=255, doc="where no plane is seen")
+    mip_levels: int = spec(6, ge=1, le=12, doc="pyramid levels per texture")
+    mip_bias: float = spec(0.0, ge=-4.0, le=4.0, doc="+1: one level blurrier")
+
+
+def load_scene(path: str | Path) -> SceneParams:
+    """Read a scene TOML; texture paths are taken relative to the file's folder."""
+    scene = load(path, SceneParams)
+    base = Path(path).parent
+
+    def fix(sub):
+        if sub.texture == "procedural" or Path(sub.texture).is_absolute():
+            return sub
+        return dataclasses.replace(sub, texture=str(base / sub.texture))
+    return dataclasses.replace(scene, floor=fix(scene.floor), platform=fix(scene.platform))
+
+
+@dataclass(frozen=True)
+class Frame:
+    image: np.ndarray        # (height, width) uint8
+    t_capture_s: float       # sim time, middle of the exposure
+    seq: int                 # capture index; a dropped frame leaves a gap
