@@ -360,3 +360,22 @@ def test_capture_renders_the_world_truth_at_the_world_time():
     tr = world.truth
     assert np.array_equal(frame.image, cam.render(tr.position_ned_m[-1], tr.q[-1], world.t_s,
                                                   world.platform))
+
+
+def test_the_kernels_read_the_frame_vector_by_name_and_its_fields_tile_it():
+    """``P`` is written by ``planes`` and read by ``kernels`` through the ``P_*`` offsets only
+    (a raw index could silently disagree with the layout), and the offsets, in the order
+    they are defined, tile ``P`` without gaps or overlaps (widths as documented)."""
+    import inspect
+    import re
+    from firmware_sim.world.camera import kernels, planes
+    for mod in (kernels, planes):
+        raw = re.findall(r"\bP\[\s*\d", inspect.getsource(mod))
+        assert not raw, (mod.__name__, raw)
+    widths = {"P_F": 9, "P_D": 9, "P_HL": 3, "P_KI": 4, "P_SHF": 4, "P_SHD": 4}
+    names = [n for n in vars(kernels) if re.fullmatch(r"P_[A-Z0-9]+", n) and n != "P_LEN"]
+    at = 0
+    for n in names:
+        assert getattr(kernels, n) == at, n
+        at += widths.get(n, 1)
+    assert at == kernels.P_LEN
