@@ -33,7 +33,7 @@ def main(n_frames: int = 60, repeats: int = 7) -> None:
     from flightmath.camera import CameraParams
     from groundstation.flow import FlowParams, FlowPipeline
     from groundstation.flow.preprocess import Preprocessor
-    from tests.groundstation.test_flow_scene import Motion, renderer_for
+    from tests.groundstation.flow_scene import Motion, renderer_for
 
     cv2.setNumThreads(1)
     dt = 0.04

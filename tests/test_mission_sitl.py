@@ -89,7 +89,7 @@ def test_a_fixed_landing_gain_oscillates_near_the_deck_and_the_schedule_does_not
 
 def test_the_same_seed_twice_is_the_same_flight_and_telemetry_records_it(static_landing, tmp_path):
     """The rerun also records live telemetry (which must not change the flight)."""
-    from tests.groundstation.test_rerun_log import read_rrd, scalars
+    from tests.groundstation.rrd_read import read_rrd, scalars
     rrd = tmp_path / "flight.rrd"
     again = sitl.run(SCENARIOS / "land_static", seed=0, lockstep=True, max_time_s=120.0,
                      rerun=f"save:{rrd}")

@@ -1,8 +1,9 @@
 """The whole pipeline on rendered image sequences against the truth ``(v - v_t)/d``.
 
-Frames come from :mod:`.test_flow_scene` (geometry only; no pipeline code).  The issue's bar,
+Frames come from :mod:`.flow_scene` (geometry only; no pipeline code).  The issue's bar,
 per axis, RMS over the sequence: ``<= 5% |w| + 0.01 1/s`` on x and y, ``<= 10% |w| + 0.02 1/s``
-on z.  Both estimators run on the same frames; the table is printed (``pytest -s``, or run
+on z, for the least-squares estimator and, wherever it answers, the cap.  Both estimators
+run on the same frames; the table of both against the bar is printed (``pytest -s``, or run
 ``python -m tests.groundstation.test_flow_images``).
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ import pytest
 from flightmath.camera import CameraParams
 from groundstation.flow import FlowParams, FlowPipeline
 
-from .test_flow_scene import Motion, renderer_for
+from .flow_scene import Motion, renderer_for
 
 DT = 0.04          # 25 Hz (thesis 5.2)
 N_FRAMES = 6
@@ -124,15 +125,25 @@ def results():
     return all_results()
 
 
-def test_print_accuracy_table(results):
-    print("\n" + table(results))
-
-
 @pytest.mark.parametrize("name", list(SCENARIOS) + list(HARD))
 def test_lsq_meets_the_accuracy_bar(results, name):
     w_norm, rms, why = summarise(results[name]["lsq"])
     assert rms is not None, why
     assert np.all(rms <= bar(w_norm)), (rms, bar(w_norm))
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS) + list(HARD))
+def test_the_cap_meets_the_bar_wherever_it_answers(results, name):
+    """The table's cap column against the truth: every estimate it calls valid is within
+    the same bar (RMS over those frames), and every one it refuses carries its reason."""
+    errs, truths, reasons = results[name]["cap"]
+    assert errs, "no estimate at all"
+    w_norm = float(np.sqrt(np.mean(np.sum(np.array(truths) ** 2, axis=1))))
+    good = [e for e in errs if e is not None]
+    if good:
+        rms = np.sqrt(np.mean(np.square(good), axis=0))
+        assert np.all(rms <= bar(w_norm)), (rms, bar(w_norm))
+    assert all(why for e, why in zip(errs, reasons) if e is None)
 
 
 @pytest.mark.parametrize("name", [n for n in SCENARIOS if n.startswith("rotation")])
@@ -152,6 +163,7 @@ def test_lsq_beats_the_cap_where_both_answer(results):
         if r_cap is not None:
             cap.append(r_cap)
             lsq.append(r_lsq)
+    print("\n" + table(results))          # the numbers compared here (pytest -s)
     assert len(cap) >= 5
     rms = lambda rows: np.sqrt(np.mean(np.square(rows), axis=0))  # noqa: E731
     assert np.all(rms(lsq) < rms(cap))
@@ -160,10 +172,6 @@ def test_lsq_beats_the_cap_where_both_answer(results):
 def test_cap_refuses_when_the_tilt_pushes_it_out_of_view(results):
     _, rms, why = summarise(results["combined, tilt 15 deg @1.2 m"]["cap"])
     assert rms is None and "field of view" in why
-
-
-if __name__ == "__main__":
-    print(table(all_results()))
 
 
 def test_rotation_prediction_keeps_tracking_at_3_5_rad_s():
@@ -177,3 +185,7 @@ def test_rotation_prediction_keeps_tracking_at_3_5_rad_s():
     off = run_scenario(m, estimators=("lsq",), n_frames=4,
                        params=replace(FlowParams(), predict_rotation=False))["lsq"]
     assert all(e is None for e in off[0]) and all("tracked" in r for r in off[2])
+
+
+if __name__ == "__main__":
+    print(table(all_results()))

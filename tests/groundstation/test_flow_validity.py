@@ -12,7 +12,7 @@ from flightmath.camera import CameraParams
 from flightmath.params import ConfigError, from_dict
 from groundstation.flow import FlowParams, FlowPipeline, flow_between
 
-from .test_flow_scene import Motion, PlaneRenderer, renderer_for
+from .flow_scene import Motion, PlaneRenderer, renderer_for
 
 DT = 0.04
 Q = np.array([1.0, 0, 0, 0])

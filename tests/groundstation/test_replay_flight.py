@@ -175,7 +175,7 @@ def test_a_recording_killed_mid_flight_replays_up_to_the_cut(tmp_path):
 
 def test_replay_draws_the_same_rerun_view(flight, tmp_path):
     from groundstation.telemetry import RerunTelemetry
-    from tests.groundstation.test_rerun_log import read_rrd, scalars
+    from tests.groundstation.rrd_read import read_rrd, scalars
     folder, _ = flight
     path = tmp_path / "replay.rrd"
     with RerunTelemetry(f"save:{path}", application_id="flowland-replay") as tel:

@@ -11,7 +11,6 @@ from types import SimpleNamespace
 
 import cv2
 import numpy as np
-import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
@@ -20,6 +19,8 @@ from flightmath import quaternion as quat
 from groundstation.mission import Phase
 from groundstation.telemetry import PHASE_INDEX, RerunTelemetry, parse_target
 from groundstation.telemetry.rerun_log import DEFAULT_CONNECT_URL, TIMELINE
+
+from .rrd_read import read_rrd, scalars, values
 
 DT = 0.04
 T0 = 12.5                                   # vehicle time of the first frame, s
@@ -64,38 +65,6 @@ def _record(path, **kwargs):
                                         rtt_last_s=None if k == 0 else 0.010 + 0.001 * k))
             tel.phase(t, PHASES[k])
     return logged
-
-
-def read_rrd(path):
-    """``{entity_path: [(t_s or None for static, {component: value}), ...]}`` sorted by time.
-
-    Vehicle time is read as integer nanoseconds so seconds are checked exactly."""
-    out = {}
-    for chunk in RrdReader(path).stream().to_chunks():
-        batch = chunk.to_record_batch()
-        names = [n for n in batch.schema.names if n != "rerun.controls.RowId"]
-        if TIMELINE in names:
-            assert batch.schema.field(TIMELINE).type == pa.duration("ns")
-            times = [ns / 1e9 for ns in batch.column(TIMELINE).cast(pa.int64()).to_pylist()]
-        else:
-            times = [None] * batch.num_rows
-        cols = {n: batch.column(n).to_pylist() for n in names if n != TIMELINE}
-        for i, t in enumerate(times):
-            out.setdefault(chunk.entity_path, []).append(
-                (t, {n: v[i] for n, v in cols.items() if v[i] is not None}))
-    for rows in out.values():
-        rows.sort(key=lambda r: -1.0 if r[0] is None else r[0])
-    return out
-
-
-def values(rec, entity, component, static=False):
-    """``{t_s: value}`` of one component (the first instance for scalars)."""
-    return {t: row[component] for t, row in rec["/" + entity]
-            if component in row and (t is None) == static}
-
-
-def scalars(rec, entity):
-    return {round(t, 9): v[0] for t, v in values(rec, entity, "Scalars:scalars").items()}
 
 
 def times(n=len(W)):
@@ -358,7 +327,7 @@ def test_the_flow_pipeline_hands_over_its_tracked_points(tmp_path):
     from flightmath.camera import CameraParams
     from groundstation.flow import FlowPipeline
 
-    from .test_flow_scene import Motion, renderer_for
+    from .flow_scene import Motion, renderer_for
 
     motion = Motion(1.5, v_ned=(0.5, 0, 0))
     rend = renderer_for(motion.height_m)
