@@ -34,15 +34,17 @@ def main(n: int = 20000) -> None:
     from ahrs.filters import Mahony
 
     from firmware_sim.firmware.observer import Observer, ObserverParams, ObserverState
+    from flightmath.magnetometer_model import THUNDER_BAY_FIELD_NED_GAUSS as FIELD
+    from flightmath.vehicle import GRAVITY_M_S2 as G
 
     rng = np.random.default_rng(0)
     gyro = rng.normal(0, 0.1, (n, 3))
-    accel = np.array([0, 0, -9.81]) + rng.normal(0, 0.3, (n, 3))
-    mag = np.array([0.1555, -0.0104, 0.546]) + rng.normal(0, 0.003, (n, 3))
+    accel = np.array([0, 0, -G]) + rng.normal(0, 0.3, (n, 3))
+    mag = np.array(FIELD) + rng.normal(0, 0.003, (n, 3))
     dt = 0.01
     results = {}
     for kind in ("conditioned", "standard", "robust", "vqf"):
-        obs = Observer(ObserverParams(kind=kind), (0.1555, -0.01036, 0.54601))
+        obs = Observer(ObserverParams(kind=kind), FIELD)
 
         def ours(m, obs=obs):
             s = ObserverState()
@@ -63,7 +65,7 @@ def main(n: int = 20000) -> None:
     t_vqf = _best_per_call(ref_vqf_update, n)
 
     fusion = imufusion.Ahrs()
-    g_deg, a_g, m_ut = np.degrees(gyro), accel / -9.81, mag * 100.0
+    g_deg, a_g, m_ut = np.degrees(gyro), accel / -G, mag * 100.0
 
     def ref_fusion(m):
         for k in range(m):

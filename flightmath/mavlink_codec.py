@@ -27,13 +27,17 @@ MAVError = mavlink.MAVError
 
 # Signing timestamps count 10 us units from 2015-01-01T00:00:00Z.
 SIGNING_EPOCH_UNIX_S = 1420070400
+SIGNING_TICKS_PER_S = 100_000
+# A stream seen for the first time may start at most this far behind our own timestamp
+# (pymavlink's and ArduPilot's rule), in signing ticks.
+NEW_STREAM_MAX_LAG = 60 * SIGNING_TICKS_PER_S
 # Messages that a signed link still accepts unsigned: the radio's own status
 # (an XBee or SiK radio injects it and cannot sign), as ArduPilot allows.
 DEFAULT_UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
 
 def signing_timestamp(unix_time_s: float) -> int:
-    return int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+    return int((unix_time_s - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
 
 
 def key_from_passphrase(passphrase: str) -> bytes:
@@ -150,7 +154,7 @@ class SigningCodec(MAVLink):
         if last is not None:
             if timestamp <= last:
                 return False  # replayed or reordered
-        elif timestamp + 6_000_000 < signing.timestamp:
+        elif timestamp + NEW_STREAM_MAX_LAG < signing.timestamp:
             return False  # a "new" stream more than a minute in the past
         signing.stream_timestamps[stream] = timestamp
         signing.timestamp = max(signing.timestamp, timestamp)
