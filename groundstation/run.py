@@ -403,16 +403,16 @@ def main(args) -> int:
             wait_vehicle(client, args)
             source = open_video(args, setup.camera)
             stack.callback(source.close)
-            loop = _flight_loop(client, source, setup)
-            if recorder is not None:
-                recorder.attach(loop, source=str(args.video), connect=str(args.connect))
+            telemetry = None
             if setup.rerun:
                 from .telemetry import RerunTelemetry
-                loop.telemetry = RerunTelemetry(setup.rerun,
-                                                arm_length_m=setup.vehicle.airframe.arm_length_m,
-                                                camera=setup.camera)
-                loop.telemetry.attach(loop)        # the tuning panels: gains, integrals, state
-                stack.callback(loop.telemetry.close)
+                telemetry = RerunTelemetry(setup.rerun,
+                                           arm_length_m=setup.vehicle.airframe.arm_length_m,
+                                           camera=setup.camera)
+                stack.callback(telemetry.close)
+            loop = _flight_loop(client, source, setup, telemetry)
+            if recorder is not None:
+                recorder.attach(loop, source=str(args.video), connect=str(args.connect))
             started = True
             return _run(args, setup, loop, client, source)
     except (RunError, ValueError, OSError) as exc:
@@ -426,11 +426,11 @@ def main(args) -> int:
             tlog.undo()
 
 
-def _flight_loop(client, source, setup: Setup):
+def _flight_loop(client, source, setup: Setup, telemetry=None):
     from .flight import FlightLoop
     from .flow.pipeline import FlowPipeline
     return FlightLoop(client, source, FlowPipeline(setup.camera), setup.vehicle, setup.gains,
-                      setup.mission)
+                      setup.mission, telemetry=telemetry)
 
 
 def _run(args, setup: Setup, loop, client, source) -> int:

@@ -359,16 +359,16 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             source = open_source(f"sitl:{ports['video']}", camera)
             if lockstep:
                 source.attach_lockstep(LockstepPeer(client, clock))
-            # Every row kept: the summary's flow_rows (the flight ends with its mission).
-            loop = FlightLoop(client, source, FlowPipeline(camera), vehicle, gains or FlowGains(),
-                              mission, lockstep=lockstep, log_rows=None)
-            if recorder is not None:
-                recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
+            telemetry = None
             if rerun:
                 from .telemetry import RerunTelemetry
-                loop.telemetry = RerunTelemetry(rerun, camera=camera,
-                                                deck_half_size_m=_deck_half_size_m(scenario))
-                loop.telemetry.attach(loop)        # the tuning panels: gains, integrals, state
+                telemetry = RerunTelemetry(rerun, camera=camera,
+                                           deck_half_size_m=_deck_half_size_m(scenario))
+            # Every row kept: the summary's flow_rows (the flight ends with its mission).
+            loop = FlightLoop(client, source, FlowPipeline(camera), vehicle, gains or FlowGains(),
+                              mission, lockstep=lockstep, log_rows=None, telemetry=telemetry)
+            if recorder is not None:
+                recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
             flying = time.monotonic()
             try:
                 # Lockstep ends on simulated time alone (a wall-clock limit would

@@ -37,7 +37,7 @@ __all__ = ["FLIGHT_LOG_ROWS", "FLOW_PHASES", "FlightLog", "FlightLoop"]
 class FlightLoop:
     def __init__(self, client, source, pipeline: FlowPipeline, vehicle: Vehicle, gains: FlowGains,
                  mission: ms.MissionParams, max_tilt_deg: float = 20.0, lockstep: bool = False,
-                 log_rows: int | None = FLIGHT_LOG_ROWS):
+                 log_rows: int | None = FLIGHT_LOG_ROWS, telemetry=None):
         self.client, self.source, self.pipeline = client, source, pipeline
         self.vehicle, self.gains, self.params = vehicle, gains, mission
         self.max_tilt = math.radians(max_tilt_deg)
@@ -48,9 +48,13 @@ class FlightLoop:
         self.state = ms.MissionState()       # decide's state
         self.control = ControlState()        # control's state
         self.log = FlightLog(log_rows)
-        self.telemetry = None       # e.g. groundstation.telemetry.RerunTelemetry
-        self.recorder = None        # e.g. groundstation.record.FlightRecorder: a row a step
+        self.recorder = None        # groundstation.record.StepRows: a row a step (recorder.attach)
         self._frames_published = 0
+        # Live telemetry (groundstation.telemetry.RerunTelemetry): drawn each step, and
+        # attached to the loop's step rows and the client's messages from the start.
+        self.telemetry = telemetry
+        if telemetry is not None:
+            telemetry.attach(self)
 
     # -- the operator (any thread) ------------------------------------------------------------
     def request(self, command: ms.Operator | str) -> None:
