@@ -1,8 +1,9 @@
 """The realism switches' state outside the kernels (:class:`.scene.EffectsParams`).
 
 Everything random is drawn from the ``numpy.random.Generator`` the camera is given, so a
-run repeats from its seed.  Per frame, in :meth:`.renderer.Camera.expose`: a drop draw,
-then the drift's two normals, then one random byte a pixel for the noise, in that order.
+run repeats from its seed.  Per frame, in :meth:`.renderer.Camera.expose`, each only when
+its switch is on: a drop draw, then the drift's two normals, then one random byte a pixel
+for the noise, in that order.
 
 * Brightness and contrast drift (:class:`Drift`): Ornstein-Uhlenbeck walks with stationary
   std ``drift_*`` and time constant ``drift_tau_s``: ``out = g (in - 128) + 128 + b``.
