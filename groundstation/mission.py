@@ -26,9 +26,17 @@
   within ``confirm_timeout_s``.  The vehicle disarming itself (its land
   detector) ends here too.
 
-Invalid flow while flying on flow: hold level on the sonar (ALT_HOLD with the
-throttle centred), and LAND (the vehicle's own sonar descent) if the flow
-stays invalid for ``invalid_flow_land_s``.  The operator can, at any moment:
+Invalid flow while flying on flow: ridden out on the last setpoint for
+``invalid_flow_hold_s``, then hold level on the sonar (ALT_HOLD with the
+throttle centred); back to the flow law after ``resume_valid_frames`` valid
+frames in a row, or LAND (the vehicle's own sonar descent) if the flow stays
+invalid for ``invalid_flow_land_s``.
+
+The vehicle leaving GUIDED_NOGPS by itself while the mission flies on flow
+(its setpoint-timeout failsafe goes to ALT_HOLD, its ground-station-loss
+failsafe to LAND, a safety pilot's mode switch to anything) is seen on its
+heartbeat and never fought: LAND -> ABORT (it lands itself); any other mode ->
+HOLD with the throttle centred, with no way back but the operator's ``land``.  The operator can, at any moment:
 ``hold`` (ALT_HOLD, centred), ``land`` (go to LAND phase), ``abort`` (level
 and descend: the vehicle's LAND mode), ``disarm``.
 
@@ -102,6 +110,9 @@ class MissionParams:
                                       doc="invalid this long: hold on the sonar (the vehicle's "
                                           "own setpoint timeout is 0.2 s)")
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
+    resume_valid_frames: int = spec(3, ge=1, le=100,
+                                    doc="valid flow frames in a row before HOLD hands back to the "
+                                        "flow law (one good frame amid bad ones must not flip it)")
     touchdown_height_m: float = spec(0.16, gt=0.0, le=1.0, unit="m",
                                      doc="sonar with the gear down (its 6 in minimum reads 0.152)")
     touchdown_hold_s: float = spec(0.7, gt=0.0, le=10.0, unit="s",
@@ -171,9 +182,12 @@ class MissionState:
     last_w_z: float | None = None
     sonar_t_s: float | None = None     # vehicle time of the last sonar reading counted
     resume: Phase | None = None        # where HOLD goes back to when flow returns
+    valid_run: int = 0                 # HOLD: valid flow frames in a row
+    guided_seen: bool = False          # the heartbeat has shown GUIDED_NOGPS since our last mode command
     log: tuple[str, ...] = field(default_factory=tuple)
 
 
+FLIGHT_MODE = "GUIDED_NOGPS"     # the vehicle mode the flow phases fly in
 RESUME_LAW = {Phase.LAND: Law.LAND, Phase.CLIMB: Law.CLIMB}   # HOLD -> the phase it left
 MISSION_LOG_KEPT = 256   # the newest lines of MissionState.log (a flight of any length)
 
@@ -222,6 +236,33 @@ def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:
 
 
 def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[MissionState, list[Command]]:
+    """One observation: the new state and the commands to carry out."""
+    if state.phase in (Phase.CLIMB, Phase.HOVER, Phase.LAND) and obs.mode:
+        if obs.mode == FLIGHT_MODE:
+            if not state.guided_seen:
+                state = replace(state, guided_seen=True)
+        elif state.guided_seen:
+            return _vehicle_left_guided(state, obs, p)
+    state, cmds = _step(state, obs, p)
+    if state.guided_seen and any(c.kind == CommandKind.MODE for c in cmds):
+        # A mode just asked for: until the heartbeat shows GUIDED_NOGPS again, the
+        # mode it shows is the old one, not the vehicle's doing.
+        state = replace(state, guided_seen=False)
+    return state, cmds
+
+
+def _vehicle_left_guided(state: MissionState, obs: Observation, p: MissionParams):
+    t = obs.t_s
+    if obs.mode == "LAND":
+        return _go(state, Phase.ABORT, t, "vehicle switched to LAND by itself (a failsafe?): "
+                   "it lands; not fought", guided_seen=False), []
+    return (_go(state, Phase.HOLD, t, f"vehicle switched to {obs.mode} by itself (a failsafe or "
+                f"the pilot): holding on the sonar, not fought; 'land' resumes",
+                resume=None, invalid_since_s=None, guided_seen=False),
+            [Command(CommandKind.THROTTLE, p.centre_throttle_us)])
+
+
+def _step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[MissionState, list[Command]]:
     t, cmds = obs.t_s, []
     ph = state.phase
     if ph == Phase.DONE:
@@ -235,7 +276,7 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         return (_go(state, Phase.HOLD, t, "operator hold", resume=None),
                 [Command(CommandKind.MODE, "ALT_HOLD"), Command(CommandKind.THROTTLE, p.centre_throttle_us)])
     if obs.operator == Operator.LAND and ph in (Phase.TAKEOFF, Phase.CLIMB, Phase.HOVER, Phase.HOLD):
-        return _go(state, Phase.LAND, t, "operator land"), [Command(CommandKind.MODE, "GUIDED_NOGPS"),
+        return _go(state, Phase.LAND, t, "operator land"), [Command(CommandKind.MODE, FLIGHT_MODE),
                                                             Command(CommandKind.FLOW, Law.LAND)]
     telemetry_ok = (obs.connected and obs.synced and obs.attitude_age_s < p.telemetry_timeout_s
                     and obs.sonar_age_s < p.telemetry_timeout_s)
@@ -257,11 +298,11 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         # from the deck cannot track it), then flow control as soon as it can.
         if obs.sonar_m >= p.climb_start_m and obs.flow_valid:
             return (_go(state, Phase.CLIMB, t, f"sonar {obs.sonar_m:.2f} m, flow valid"),
-                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, FLIGHT_MODE),
                      Command(CommandKind.FLOW, Law.CLIMB)])
         if obs.sonar_m >= p.takeoff_height_m:
             return (_go(state, Phase.HOVER, t, f"sonar {obs.sonar_m:.2f} m (no flow on the way)"),
-                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, "GUIDED_NOGPS"),
+                    [Command(CommandKind.THROTTLE, p.centre_throttle_us), Command(CommandKind.MODE, FLIGHT_MODE),
                      Command(CommandKind.FLOW, Law.HOVER)])
         return state, [Command(CommandKind.THROTTLE, p.takeoff_throttle_us)]
     elif ph in (Phase.CLIMB, Phase.HOVER, Phase.LAND):
@@ -281,7 +322,7 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
                 return replace(state, invalid_since_s=since), cmds
             return (_go(state, Phase.HOLD, t, "flow invalid: level on the sonar", resume=ph,
-                        invalid_since_s=since),
+                        invalid_since_s=since, valid_run=0),
                     [Command(CommandKind.MODE, "ALT_HOLD"), Command(CommandKind.THROTTLE, p.centre_throttle_us)])
         if state.invalid_since_s is not None:
             state = replace(state, invalid_since_s=None)
@@ -294,10 +335,14 @@ def step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Missi
         if ph == Phase.HOVER and p.mission == "land" and t - state.since_s >= p.hover_s:
             return _go(state, Phase.LAND, t, "hover done"), [Command(CommandKind.FLOW, Law.LAND)]
     elif ph == Phase.HOLD:
-        if state.resume is not None and obs.flow_valid:
-            return (_go(state, state.resume, t, "flow valid again", resume=None, invalid_since_s=None),
-                    [Command(CommandKind.MODE, "GUIDED_NOGPS"),
+        run = state.valid_run + 1 if obs.flow_valid else 0
+        if state.resume is not None and run >= p.resume_valid_frames:
+            return (_go(state, state.resume, t, f"flow valid again x{run}", resume=None,
+                        invalid_since_s=None, valid_run=0),
+                    [Command(CommandKind.MODE, FLIGHT_MODE),
                      Command(CommandKind.FLOW, RESUME_LAW.get(state.resume, Law.HOVER))])
+        if run != state.valid_run:
+            state = replace(state, valid_run=run)
         if (state.invalid_since_s is not None
                 and t - state.invalid_since_s >= p.invalid_flow_land_s):
             return _go(state, Phase.ABORT, t, "flow invalid too long: LAND"), [Command(CommandKind.MODE, "LAND")]

@@ -167,8 +167,25 @@ def test_one_bad_frame_is_ridden_out_a_run_of_them_holds_on_the_sonar(rig):
     assert rig.vehicle_side.mode == "ALT_HOLD"
     assert rig.vehicle_side.last("RC_CHANNELS_OVERRIDE").chan3_raw == 1500   # centred: hold
     rig.flow.valid = True
+    rig.step(rig.loop.params.resume_valid_frames - 1)
+    assert rig.loop.state.phase == Phase.HOLD                 # not on the first good frames
     rig.step(2)
     assert rig.loop.state.phase == Phase.HOVER and rig.vehicle_side.mode == "GUIDED_NOGPS"
+
+
+def test_a_failsafe_mode_change_stops_the_flow_law(rig):
+    """The vehicle's own ALT_HOLD (as its setpoint-timeout failsafe does) while hovering on
+    flow: the loop stops sending attitude setpoints, centres the throttle, and does not
+    switch the vehicle back to GUIDED_NOGPS."""
+    _to_hover(rig)
+    rig.step(3)
+    rig.vehicle_side.mode = "ALT_HOLD"
+    n_sp = len(_setpoints(rig))
+    rig.step(30)
+    assert rig.loop.state.phase == Phase.HOLD
+    assert len(_setpoints(rig)) == n_sp           # seen on the next heartbeat: no setpoint after
+    assert rig.vehicle_side.mode == "ALT_HOLD"    # never fought
+    assert rig.vehicle_side.last("RC_CHANNELS_OVERRIDE").chan3_raw == 1500
 
 
 def test_operator_commands_reach_the_mission(rig):

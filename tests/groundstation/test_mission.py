@@ -109,8 +109,54 @@ def test_takeoff_without_flow_goes_to_hover_at_height():
     held, cmds = step(MissionState(phase=Phase.CLIMB, invalid_since_s=0.0), Observation(
         1.0, **GOOD, armed=True, sonar_m=0.6, flow_valid=False), P)
     assert held.phase == Phase.HOLD and held.resume == Phase.CLIMB
-    back, cmds = step(held, Observation(1.5, **GOOD, armed=True, sonar_m=0.6, flow_valid=True), P)
-    assert back.phase == Phase.CLIMB and ("flow", "climb") in [(c.kind, c.value) for c in cmds]
+    back = _valid_frames(held, 1.5, P.resume_valid_frames, sonar_m=0.6)
+    assert back[-1][0].phase == Phase.CLIMB and ("flow", "climb") in back[-1][1]
+
+
+def _valid_frames(state, t0, n, sonar_m=1.0, mode=""):
+    """``n`` frames of valid flow 40 ms apart: [(state, [(kind, value), ...]), ...]."""
+    out = []
+    for i in range(n):
+        state, cmds = step(state, Observation(t0 + 0.04 * i, **GOOD, armed=True, sonar_m=sonar_m,
+                                              flow_valid=True, mode=mode), P)
+        out.append((state, [(c.kind, c.value) for c in cmds]))
+    return out
+
+
+def test_one_good_frame_amid_bad_ones_does_not_flip_hold_back():
+    """The issue-12 flapping case: flow valid one frame in two must not toggle
+    HOVER <-> HOLD at frame rate; HOLD stays until a run of valid frames."""
+    state = MissionState(phase=Phase.HOLD, since_s=0.0, resume=Phase.HOVER, invalid_since_s=0.0)
+    phases = []
+    for k in range(40):                       # 1.6 s, valid on every other frame
+        state, _ = step(state, Observation(0.04 * k, **GOOD, armed=True, sonar_m=1.0,
+                                           flow_valid=k % 2 == 0), P)
+        phases.append(state.phase)
+    assert set(phases) == {Phase.HOLD}
+
+
+def test_the_vehicle_leaving_guided_by_itself_is_not_fought():
+    """A failsafe's mode change (setpoint timeout -> ALT_HOLD, GCS lost -> LAND), seen
+    on the heartbeat once GUIDED_NOGPS had been, stops the flow law; it never asks
+    for GUIDED_NOGPS again by itself."""
+    hover = MissionState(phase=Phase.HOVER, since_s=0.0)
+    # The heartbeat still shows the take-off's ALT_HOLD before it shows GUIDED: not a change.
+    state = _valid_frames(hover, 0.0, 3, mode="ALT_HOLD")[-1][0]
+    assert state.phase == Phase.HOVER
+    state = _valid_frames(state, 0.2, 2, mode="GUIDED_NOGPS")[-1][0]
+    assert state.phase == Phase.HOVER and state.guided_seen
+    held = _valid_frames(state, 0.3, 1, mode="ALT_HOLD")[-1]
+    assert held[0].phase == Phase.HOLD and held[1] == [("throttle", P.centre_throttle_us)]
+    later = _valid_frames(held[0], 0.4, 50, mode="ALT_HOLD")      # flow fine, 2 s on
+    assert {st.phase for st, _ in later} == {Phase.HOLD}
+    assert not any(k == "mode" for _, cmds in later for k, _ in cmds)
+    assert any("by itself" in line for line in later[-1][0].log)
+    landing = _valid_frames(state, 0.3, 1, mode="LAND")[-1]
+    assert landing[0].phase == Phase.ABORT and landing[1] == []
+    # The operator's land takes it back to the flow landing.
+    state, cmds = step(held[0], Observation(3.0, **GOOD, armed=True, sonar_m=1.0, flow_valid=True,
+                                            mode="ALT_HOLD", operator="land"), P)
+    assert state.phase == Phase.LAND and ("mode", "GUIDED_NOGPS") in [(c.kind, c.value) for c in cmds]
 
 
 def test_invalid_flow_holds_then_lands_or_resumes():
@@ -119,8 +165,9 @@ def test_invalid_flow_holds_then_lands_or_resumes():
     assert state.phase == Phase.HOVER and cmds == []       # one bad frame is ridden out
     state, cmds = step(state, Observation(1.05, **GOOD, armed=True, sonar_m=1.0, flow_valid=False), P)
     assert state.phase == Phase.HOLD and ("mode", "ALT_HOLD") in [(c.kind, c.value) for c in cmds]
-    resumed, cmds = step(state, Observation(2.0, **GOOD, armed=True, sonar_m=1.0, flow_valid=True), P)
-    assert resumed.phase == Phase.HOVER and ("flow", "hover") in [(c.kind, c.value) for c in cmds]
+    steps = _valid_frames(state, 2.0, P.resume_valid_frames)
+    assert [st.phase for st, _ in steps[:-1]] == [Phase.HOLD] * (P.resume_valid_frames - 1)
+    assert steps[-1][0].phase == Phase.HOVER and ("flow", "hover") in steps[-1][1]
     late, cmds = step(state, Observation(0.9 + P.invalid_flow_land_s, **GOOD, armed=True, sonar_m=1.0), P)
     assert late.phase == Phase.ABORT and [(c.kind, c.value) for c in cmds] == [("mode", "LAND")]
 
