@@ -12,8 +12,11 @@ from __future__ import annotations
 import queue
 import threading
 
+import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from groundstation.video.sources import Frame
 
 MODE_NUMBER = {name: number for number, name in mavutil.mode_mapping_acm.items()}
 
@@ -126,3 +129,17 @@ class ScriptedVehicle:
             if m.get_type() == kind:
                 return m
         return None
+
+
+class ScriptedSource:
+    """A frame each read, stamped now on the host and 10 ms before the vehicle's
+    newest attitude sample on the vehicle clock (ScriptedVehicle.OFFSET_S)."""
+
+    def __init__(self, clock):
+        self.clock, self.seq = clock, 0
+        self.image = np.zeros((8, 8), np.uint8)
+
+    def read(self, timeout_s=None):
+        self.seq += 1
+        t = self.clock()
+        return Frame(self.image, t, self.seq, t + ScriptedVehicle.OFFSET_S - 0.01)

@@ -32,8 +32,7 @@ from groundstation.control.flow_control import FlowGains
 from groundstation.flight import FLIGHT_LOG_ROWS, FlightLog, FlightLoop
 from groundstation.link.client import VehicleClient
 from groundstation.mission import MissionParams
-from groundstation.video.sources import Frame
-from tests.fake_vehicle import FakeLink, SteppedClock
+from tests.fake_vehicle import FakeLink, ScriptedSource, SteppedClock
 
 RING = 300                   # the flight log's ring in the test (the default: FLIGHT_LOG_ROWS)
 BOUND_BYTES = 64 * 1024      # still allocated after the second stretch, less what the first left
@@ -94,17 +93,6 @@ class StubPipeline:
         return SimpleNamespace(valid=False, reason="stub", t_s=t_s, w_ned=np.zeros(3))
 
 
-class FakeSource:
-    def __init__(self, clock):
-        self.clock, self.seq = clock, 0
-        self.image = np.zeros((8, 8), np.uint8)
-
-    def read(self, timeout_s=None):
-        self.seq += 1
-        t = self.clock()
-        return Frame(self.image, t, self.seq, t + FakeVehicle.OFFSET_S - 0.01)
-
-
 @pytest.mark.slow
 def test_ground_station_per_frame_bookkeeping_stops_growing():
     clock, link = SteppedClock(), FakeLink()
@@ -112,7 +100,7 @@ def test_ground_station_per_frame_bookkeeping_stops_growing():
     # TIMESYNC at 10 Hz: its window of 128 samples fills in 13 s (320 frames) of the warm-up.
     client = VehicleClient(transport=link, clock=clock, ticker=False, timesync_hz=10.0)
     try:
-        loop = FlightLoop(client, FakeSource(clock), StubPipeline(), configs.load_vehicle(), FlowGains(),
+        loop = FlightLoop(client, ScriptedSource(clock), StubPipeline(), configs.load_vehicle(), FlowGains(),
                           MissionParams(mission="hover"), lockstep=True, log_rows=RING)
 
         def run(n):

@@ -23,23 +23,9 @@ from groundstation.control.flow_control import FlowGains
 from groundstation.flight import FlightLoop
 from groundstation.link.client import VehicleClient
 from groundstation.mission import MissionParams, Phase
-from groundstation.video.sources import Frame
-from tests.fake_vehicle import FakeLink, ScriptedVehicle, SteppedClock
+from tests.fake_vehicle import FakeLink, ScriptedSource, ScriptedVehicle, SteppedClock
 
 FRAME_S = 0.04
-
-
-class ScriptedSource:
-    """25 Hz frames captured 10 ms before the vehicle's newest attitude sample."""
-
-    def __init__(self, clock):
-        self.clock, self.seq = clock, 0
-        self.image = np.zeros((8, 8), np.uint8)
-
-    def read(self, timeout_s=None):
-        self.seq += 1
-        t = self.clock()
-        return Frame(self.image, t, self.seq, t + ScriptedVehicle.OFFSET_S - 0.01)
 
 
 class ScriptedFlow:
