@@ -219,11 +219,18 @@ class Emulator:
     station killed with SIGKILL leaves no emulator and no radio folder behind.
     """
 
-    def __init__(self, cmd: list[str]):
+    def __init__(self, cmd: list[str], preexec=None):
+        """``preexec``: also run in the child before exec (e.g. a test's resource limit)."""
+        def before_exec():
+            _die_with_parent()
+            if preexec is not None:
+                preexec()
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     preexec_fn=_die_with_parent)
+                                     preexec_fn=before_exec)
         self.lines: queue.Queue = queue.Queue()
+        self.stdout_tail: deque = deque(maxlen=200)   # every line, as it came (the last 200)
         self.stderr_tail: deque = deque(maxlen=200)
+        self.ports: dict[str, str] = {}               # what wait_ready found
         self.summary: dict | None = None
         self._threads = [threading.Thread(target=self._read_stdout, daemon=True),
                          threading.Thread(target=self._read_stderr, daemon=True)]
@@ -232,6 +239,7 @@ class Emulator:
 
     def _read_stdout(self):
         for line in self.proc.stdout:
+            self.stdout_tail.append(line.rstrip("\n"))
             name, _, value = line.partition(":")
             if name == "summary":
                 try:
@@ -268,6 +276,7 @@ class Emulator:
             name, value = item
             if value:
                 ports[name] = value.split()[0]
+        self.ports = ports
         return ports
 
     def tail(self) -> str:

@@ -1,25 +1,25 @@
 """Shared fixtures: the emulator as its own process."""
-import subprocess
 import sys
 
 import pytest
 
+from groundstation.sitl import Emulator
+
 
 @pytest.fixture
 def emulator():
-    """``start(*args) -> (process, link path, stable link path)``: runs
-    ``firmware-sim ARGS`` and waits for its ``link:`` line; stops it afterwards."""
-    procs = []
+    """``start(*args) -> (Emulator, link path, stable link path)``: runs
+    ``firmware-sim ARGS`` as groundstation.sitl does (the same start-up: its
+    stdout read on a thread, ``wait_ready`` for its ports and its compiled
+    kernels); ``Emulator.ports`` holds every port it announced.  Stopped
+    afterwards."""
+    started = []
 
     def start(*extra):
-        proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", *extra],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = proc.stdout.readline()
-        assert line.startswith("link: /dev/pts/"), line + proc.stderr.read()
-        stable = proc.stdout.readline().split()[1]
-        procs.append(proc)
-        return proc, line.split()[1], stable
+        em = Emulator([sys.executable, "-m", "firmware_sim.cli", *extra])
+        started.append(em)
+        ports = em.wait_ready()
+        return em, ports.get("link"), ports.get("link-stable")
     yield start
-    for p in procs:
-        p.terminate()
-        p.wait(5)
+    for em in started:
+        em.stop(5.0)

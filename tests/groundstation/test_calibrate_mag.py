@@ -15,6 +15,7 @@ from flightmath.magnetometer_model import (CALIBRATION_FIELDS, CALIBRATION_LIMIT
                                           THUNDER_BAY_FIELD_NED_GAUSS, soft_iron_matrix)
 from groundstation import cli
 from groundstation.calibrate import mag, mag_csv
+from groundstation.sitl import Emulator
 
 M_I = np.array(THUNDER_BAY_FIELD_NED_GAUSS)
 FIELD = float(np.linalg.norm(M_I))
@@ -231,7 +232,6 @@ def tumble_session(tmp_path_factory):
     its SCALED_IMU is then what the chip reads, distorted by sensors.toml's
     Table 3.3; ``groundstation calibrate mag --connect ... --send`` collects,
     fits, writes the TOML and sets the vehicle's MAGCAL_* parameters."""
-    import subprocess
     import sys
     import time
     from groundstation.calibrate.commands import DEFAULT_FIRMWARE
@@ -241,17 +241,10 @@ def tumble_session(tmp_path_factory):
     write_config_with_table(DEFAULT_FIRMWARE, uncal, "mag_calibration",
                             mag.MagCalibration().as_table())
     # Real time (as a person would calibrate): 1000 readings at 50 Hz take 20 s.
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--tumble", "--tumble-start",
-                             "1.2", "--tcp", "0", "--seed", "21", "--firmware", str(uncal)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    em = Emulator([sys.executable, "-m", "firmware_sim.cli", "--tumble", "--tumble-start",
+                   "1.2", "--tcp", "0", "--seed", "21", "--firmware", str(uncal)])
     try:
-        port = None
-        for _ in range(5):
-            line = proc.stdout.readline()
-            if line.startswith("tcp: "):
-                port = int(line.rsplit(":", 1)[1])
-                break
-        assert port, proc.stderr.read()
+        port = int(em.wait_ready()["tcp"].rsplit(":", 1)[1])
         out, csv = d / "calibrated.toml", d / "samples.csv"
         t0 = time.perf_counter()
         code = cli.main(["calibrate", "mag", "--connect", f"tcp:127.0.0.1:{port}", "--save", str(csv),
@@ -260,8 +253,7 @@ def tumble_session(tmp_path_factory):
         assert code == 0
         yield {"port": port, "out": out, "csv": csv, "uncal": uncal}
     finally:
-        proc.terminate()
-        proc.wait(5)
+        em.stop(5.0)
 
 
 @pytest.mark.slow

@@ -6,7 +6,6 @@ truth the calibration must find.  Then the firmware, flying the written
 config, must command exactly +-20 deg at full roll and pitch stick.
 """
 import math
-import subprocess
 import sys
 import threading
 import time
@@ -19,6 +18,7 @@ from groundstation import cli
 from groundstation.calibrate import rc
 from groundstation.calibrate.commands import DEFAULT_FIRMWARE
 from groundstation.calibrate.toml_out import write_config_with_table
+from groundstation.sitl import Emulator
 
 
 def stick_session(seed=3):
@@ -104,11 +104,9 @@ def test_calibrate_rc_cli_against_the_emulator(tmp_path):
     """`groundstation calibrate rc --connect` on the emulator process; a second
     ground-station client plays the pilot with RC_CHANNELS_OVERRIDE (the bench
     transmitter cannot move), so the truth is the pulses it sent."""
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--tcp", "0", "--seed", "4"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    em = Emulator([sys.executable, "-m", "firmware_sim.cli", "--tcp", "0", "--seed", "4"])
     try:
-        port = next(int(ln.rsplit(":", 1)[1]) for ln in iter(proc.stdout.readline, "")
-                    if ln.startswith("tcp: "))
+        port = int(em.wait_ready()["tcp"].rsplit(":", 1)[1])
         lo, mid, hi = (1105, 1096, 1102, 1110), (1503, 1498, 1500, 1494), (1893, 1907, 1899, 1890)
         stop = threading.Event()
 
@@ -138,6 +136,5 @@ def test_calibrate_rc_cli_against_the_emulator(tmp_path):
         assert fw.rc.min_us == lo and fw.rc.max_us == hi
         assert fw.rc.centre_us == (mid[0], mid[1], (lo[2] + hi[2]) // 2, mid[3])
     finally:
-        proc.terminate()
-        proc.wait(5)
+        em.stop(5.0)
     assert math.isfinite(fw.rc.deadband)

@@ -21,8 +21,8 @@ pytestmark = pytest.mark.slow   # a real-time flight of the emulator process
 
 def test_flow_in_flight_matches_truth(emulator):
     truth = TruthRecorder()
-    proc, _, port = emulator("--seed", "21", "--video", "0", "--truth-udp", str(truth.port))
-    video = proc.stdout.readline().split()[1]
+    em, _, port = emulator("--seed", "21", "--video", "0", "--truth-udp", str(truth.port))
+    video = em.ports["video"]
     cam = CameraParams()
     try:
         with VehicleClient(f"{port},57600") as gcs:

@@ -96,12 +96,9 @@ def test_client_survives_the_serial_port_vanishing(emulator, tmp_path):
     # Here the bridge lives in the test, so the test can pull the plug; the
     # emulator runs on the far end through --serial.
     link = RadioLink()
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial",
-                             f"{link.vehicle_port},57600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     del open_uart
     try:
-        proc.stdout.readline()
+        emulator("--serial", f"{link.vehicle_port},57600")
         with VehicleClient(f"{link.ground_port},57600") as gcs:
             gcs.wait_heartbeat(timeout_s=5)
             link.unplug_ground()
@@ -115,8 +112,6 @@ def test_client_survives_the_serial_port_vanishing(emulator, tmp_path):
             assert gcs.transport.counters.reopen_successes >= 1
             assert gcs.set_mode("ALT_HOLD") == M.MAV_RESULT_ACCEPTED
     finally:
-        proc.terminate()
-        proc.wait(5)
         link.close()
 
 
@@ -135,16 +130,13 @@ def test_client_survives_garbage_and_resumes(emulator):
         assert gcs.errors == 0
 
 
-def test_link_budget_headroom_measured_at_the_bridge():
+def test_link_budget_headroom_measured_at_the_bridge(emulator):
     """The telemetry the flow pipeline needs down and 25 Hz setpoints up each
     use <= 70% of 57600 baud, counted by the radio bridge itself."""
     from firmware_sim.links.radio import RadioLink
     link = RadioLink()
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial",
-                             f"{link.vehicle_port},57600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        proc.stdout.readline()
+        emulator("--serial", f"{link.vehicle_port},57600")
         with VehicleClient(f"{link.ground_port},57600") as gcs:
             gcs.wait_heartbeat(timeout_s=5)
             assert all(r == M.MAV_RESULT_ACCEPTED for r in gcs.request_streams().values())
@@ -176,8 +168,6 @@ def test_link_budget_headroom_measured_at_the_bridge():
         assert counted.count("HEARTBEAT") >= 4 and counted.count("SYS_STATUS") >= 4
         assert down <= 0.7 * budget and up <= 0.7 * budget
     finally:
-        proc.terminate()
-        proc.wait(5)
         link.close()
 
 

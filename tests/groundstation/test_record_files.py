@@ -17,8 +17,11 @@ from flightmath.params import load
 from flightmath.vehicle import Vehicle
 from groundstation.control.flow_control import FlowControlState, FlowGains
 from groundstation.control.thrust_vector import attitude_from_thrust_vector
+from groundstation.flight import FlightLoop
+from groundstation.flight.control import ControlState
+from groundstation.flight.perceive import FlowAttitude
 from groundstation.flow.pipeline import FlowParams
-from groundstation.mission import MissionParams, Phase
+from groundstation.mission import Law, MissionParams, MissionState, Phase
 from groundstation.record import (COLUMNS, FRAMES, META, TABLE, FlightRecorder, RecordingError,
                                   check_folder, open_recording, read_table)
 from groundstation.video.sources import Frame
@@ -53,13 +56,15 @@ class _Client:
 
 
 def _loop():
-    return SimpleNamespace(
-        client=_Client(), pipeline=SimpleNamespace(camera=CameraParams(), params=FlowParams()),
-        vehicle=load(flowland_configs.DIR / "vehicle.toml", Vehicle), gains=FlowGains(), params=MissionParams(), max_tilt=math.radians(20),
-        attitude_lag_s=0.0, lockstep=True, state=SimpleNamespace(phase=Phase.HOVER, log=()),
-        law="hover", yaw_hold=0.25, ctrl=FlowControlState(np.array([0.1, -0.2, 0.0])),
-        odo=None, odo_h0=math.nan, _t_flow=None, _q_flow=None, _last_setpoint=None,
-        recorder=None)
+    """A real FlightLoop (no source, no pipeline run) over the fake client, hovering on flow:
+    the recorder reads it as it reads a flying one."""
+    loop = FlightLoop(_Client(), None, SimpleNamespace(camera=CameraParams(), params=FlowParams()),
+                      load(flowland_configs.DIR / "vehicle.toml", Vehicle), FlowGains(),
+                      MissionParams(), lockstep=True)
+    loop.state = MissionState(phase=Phase.HOVER)
+    loop.control = ControlState(law=Law.HOVER, yaw_hold_rad=0.25,
+                                ctrl=FlowControlState(np.array([0.1, -0.2, 0.0])))
+    return loop
 
 
 def _record(folder, n=6, encoding="png", seed=3):
@@ -75,7 +80,7 @@ def _record(folder, n=6, encoding="png", seed=3):
             cb(msg, k * 0.04)
         img = rng.integers(0, 256, (48, 64), dtype=np.uint8)     # noise: no lossy codec keeps it
         frame = None if k == 2 else Frame(img, 10.0 + 0.04 * k, 100 + k, 5.0 + 0.04 * k)
-        loop._t_flow, loop._q_flow = 5.0 + 0.04 * k, np.array([1.0, 0.0, 0.0, 0.0])
+        loop.perceiver.flow_att = FlowAttitude(np.array([1.0, 0.0, 0.0, 0.0]), 5.0 + 0.04 * k)
         u = np.array([0.1 * k, -0.2, 12.0 + k / 7])
         sp = attitude_from_thrust_vector(u, 0.25, math.radians(20), 1.0, 30.0)
         row = {"t": 0.04 * k, "phase": "HOVER", "flow_valid": True, "latency_s": 0.06,
@@ -203,7 +208,8 @@ def test_mission_events_are_found_in_a_bounded_log(tmp_path):
     """The mission keeps only its newest log lines: new events are told by content."""
     from groundstation.record import StepRows
     loop = _loop()
-    loop.state.log = tuple(f"{k:7.2f} HOVER: line {k}" for k in range(256))
+    loop.state = MissionState(phase=Phase.HOVER,
+                              log=tuple(f"{k:7.2f} HOVER: line {k}" for k in range(256)))
     rows = StepRows(loop)
     assert rows._new_events(loop.state.log) == ()
     grown = loop.state.log[2:] + ("  99.00 LAND: a", "  99.10 LAND: b")      # still 256 long

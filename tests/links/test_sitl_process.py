@@ -3,8 +3,6 @@
 Everything here goes over real pseudo-terminals with pyserial, the radio
 bridge enforcing 57600 baud, exactly as the ground station will reach it.
 """
-import subprocess
-import sys
 import threading
 import time
 
@@ -202,8 +200,8 @@ def test_signing_over_ptys_and_the_key_stays_out_of_logs(emulator, tmp_path):
                   and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
     finally:
         peer.close()
-    proc.terminate()
-    out, err = proc.communicate(timeout=5)
+    proc.stop(5.0)
+    out, err = "\n".join(proc.stdout_tail), "\n".join(proc.stderr_tail)
     key = key_from_passphrase("correct horse battery staple")
     for secret in ("correct horse", key.hex(), repr(key)):
         assert secret not in out and secret not in err
@@ -211,11 +209,9 @@ def test_signing_over_ptys_and_the_key_stays_out_of_logs(emulator, tmp_path):
 
 def test_stock_tool_over_tcp(emulator):
     """pymavlink's own mavutil, as MAVProxy uses it, on the --tcp port."""
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--seed", "8", "--tcp", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    em, _, _ = emulator("--seed", "8", "--tcp", "0")
     try:
-        lines = [proc.stdout.readline() for _ in range(3)]
-        tcp = [ln for ln in lines if ln.startswith("tcp:")][0].split()[1]
+        tcp = em.ports["tcp"]
         conn = mavutil.mavlink_connection(f"tcp:{tcp}", source_system=255, dialect="ardupilotmega")
         assert conn.wait_heartbeat(timeout=5) is not None
         assert conn.flightmode == "STABILIZE"
@@ -225,23 +221,20 @@ def test_stock_tool_over_tcp(emulator):
             if conn.flightmode == "GUIDED_NOGPS":
                 break
         assert conn.flightmode == "GUIDED_NOGPS"
-        conn.close()
     finally:
-        proc.terminate()
-        proc.wait(5)
+        conn.close()
 
 
-def test_serial_option_runs_on_a_given_uart():
+def test_serial_option_runs_on_a_given_uart(emulator):
     """--serial DEV,BAUD: the emulator on a UART it is given (here a bare pty)."""
     import os
     import tty
     master, slave = os.openpty()
     tty.setraw(slave)
     path = os.ttyname(slave)
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--serial", f"{path},57600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert proc.stdout.readline().strip() == f"link: {path}"
+        _, link, _ = emulator("--serial", f"{path},57600")
+        assert link == path
         codec = make_codec(255, 190)
         deadline, got = time.monotonic() + 5, []
         while time.monotonic() < deadline and not got:
@@ -251,7 +244,5 @@ def test_serial_option_runs_on_a_given_uart():
                        if m.get_type() == "HEARTBEAT"]
         assert got and got[0].autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
     finally:
-        proc.terminate()
-        proc.wait(5)
         os.close(master)
         os.close(slave)

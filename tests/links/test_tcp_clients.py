@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import resource
 import socket
-import subprocess
 import sys
 import time
 
@@ -15,6 +14,7 @@ import pytest
 
 from flightmath.mavlink_codec import make_codec
 from firmware_sim.links.tcp import MAX_CLIENTS, TcpServer
+from groundstation.sitl import Emulator
 
 pytestmark = pytest.mark.slow
 
@@ -39,24 +39,17 @@ def _heartbeats(sock: socket.socket, wait_s: float) -> int:
 
 
 def test_a_connection_flood_under_a_descriptor_limit_is_refused_not_fatal():
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--tcp", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_limit_descriptors)
+    em = Emulator([sys.executable, "-m", "firmware_sim.cli", "--tcp", "0"],
+                  preexec=_limit_descriptors)
+    proc = em.proc
     socks = []
     try:
-        port = None
-        while port is None:
-            line = proc.stdout.readline()
-            assert line, proc.stderr.read()
-            if line.startswith("tcp:"):
-                port = int(line.split(":")[-1])
-        while not proc.stdout.readline().startswith("ready:"):
-            pass
+        port = int(em.wait_ready()["tcp"].rsplit(":", 1)[1])
         first = socket.create_connection(("127.0.0.1", port))
         for _ in range(40):                    # far past both the client limit and ulimit -n
             socks.append(socket.create_connection(("127.0.0.1", port)))
         time.sleep(1.0)
-        assert proc.poll() is None, proc.stderr.read()
+        assert proc.poll() is None, em.tail()
         assert _heartbeats(first, 2.5) >= 2    # the first client is still served at 1 Hz
         refused = 0
         for s in socks:
@@ -79,8 +72,7 @@ def test_a_connection_flood_under_a_descriptor_limit_is_refused_not_fatal():
     finally:
         for s in socks:
             s.close()
-        proc.terminate()
-        proc.wait(10)
+        em.stop(10.0)
 
 
 def test_a_client_that_stops_reading_is_dropped_not_waited_for():
