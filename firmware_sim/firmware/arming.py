@@ -1,4 +1,5 @@
-"""Pre-arm checks; each failure carries the reason a pilot would be told."""
+"""Arming: the pre-arm checks (each failure carries the reason a pilot would be told)
+and the stick gesture.  ``Firmware.arm`` applies them."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -7,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 from flightmath.params import spec
+from flightmath.quaternion import to_euler
 
 
 @dataclass(frozen=True)
@@ -43,3 +45,40 @@ def arming_failures(throttle: float, roll_rad: float, pitch_rad: float, health: 
     if tilt > params.max_tilt_deg:
         reasons.append(f"not level (tilt {tilt:.1f} deg > {params.max_tilt_deg:.1f} deg)")
     return reasons
+
+
+GYRO_CAL_REASON = "gyro calibration in progress: keep the vehicle still"
+STICK_FULL = 0.9          # yaw stick beyond this (of full deflection) is "full" for the gesture
+ARM, DISARM = "arm", "disarm"
+
+
+class ArmingState(NamedTuple):
+    armed: bool = False
+    stick_hold_s: float = 0.0     # how long the arm/disarm gesture has been held
+
+
+def stick_gesture(throttle: float, yaw: float, st: ArmingState, dt: float,
+                  params: ArmingParams) -> tuple[str | None, ArmingState]:
+    """ArduCopter's stick arming: throttle low and yaw full right (left) for
+    ``stick_hold_s`` arms (disarms); one action per hold.  Returns ARM, DISARM or None."""
+    if throttle <= params.max_throttle and abs(yaw) > STICK_FULL:
+        held = st.stick_hold_s + dt
+    else:
+        held = 0.0
+    action = None
+    if held >= params.stick_hold_s:
+        held = -1e9  # one action per hold
+        if yaw > 0 and not st.armed:
+            action = ARM
+        elif yaw < 0 and st.armed:
+            action = DISARM
+    return action, (st if held == st.stick_hold_s else ArmingState(st.armed, held))
+
+
+def preflight_failures(gyro_calibrated: bool, throttle: float, q, health: Health,
+                       params: ArmingParams, throttle_required: bool) -> list[str]:
+    """The arming checks: gyro calibration first, then :func:`arming_failures`."""
+    if not gyro_calibrated:
+        return [GYRO_CAL_REASON]
+    roll, pitch, _ = to_euler(q)
+    return arming_failures(throttle, roll, pitch, health, params, throttle_required=throttle_required)

@@ -115,3 +115,17 @@ class FirmwareParams:
             if mode not in MODE_NAMES:
                 raise ConfigError("", f"flight_modes[{i}]", "expected 0 (STABILIZE), 2 (ALT_HOLD), "
                                   "9 (LAND) or 20 (GUIDED_NOGPS)")
+
+
+@dataclass(frozen=True)
+class LoopRates:
+    """The tick and its sub-rates, in ticks: fixed at boot (``update_params`` refuses a change)."""
+    hz: int
+    dt: float
+    mag_every: int
+    sonar_every: int
+
+    @classmethod
+    def of(cls, params: FirmwareParams) -> "LoopRates":
+        return cls(params.loop_rate_hz, 1.0 / params.loop_rate_hz,
+                   params.loop_rate_hz // params.mag_rate_hz, params.loop_rate_hz // params.sonar_rate_hz)

@@ -40,6 +40,7 @@ from firmware_sim import hal
 from . import param_table
 from .config import MODE_GUIDED_NOGPS
 from .safety import DISARM_FORCE_MAGIC
+from .sensors import RC_KEEP, RC_RELEASE
 from .loop import Firmware
 from .param_table import ParamStore
 
@@ -55,6 +56,7 @@ RX_COST = {"PARAM_SET": 4}       # a parameter change rebuilds tables and answer
 SETPOINT_LOG_KEPT = 4096         # (sender ms, applied ms) pairs kept for the latency log
 FAULT_REPORT_S = 1.0             # one STATUSTEXT a second per fault source, at most
 F32_MAX = 3.4028234663852886e38
+UINT16_MAX = 65535
 STATUSTEXT_CHUNKS = 4           # a long text: at most 199 characters
 PWM_OVERRIDE_US = (800, 2200)    # an RC override channel outside this (and not 0/65535) is refused
 
@@ -126,7 +128,7 @@ class Endpoint:
         if store.boot_problem:
             # Loud: the vehicle flies, but not on the values its owner saved.
             self._statustext(M.MAV_SEVERITY_CRITICAL, store.boot_problem)
-            self.fw._say(store.boot_problem)
+            self.fw.say(store.boot_problem)
 
     @property
     def handled_types(self) -> tuple[str, ...]:
@@ -353,13 +355,15 @@ class Endpoint:
 
     def _on_rc_channels_override(self, msg) -> None:
         lo, hi = PWM_OVERRIDE_US
-        channels = [_integral(getattr(msg, f"chan{i}_raw"), 0, 65535) for i in range(1, 9)]
+        channels = [_integral(getattr(msg, f"chan{i}_raw"), 0, UINT16_MAX)
+                    for i in range(1, hal.RC_CHANNELS + 1)]
         bad = [(i + 1, v) for i, v in enumerate(channels)
-               if v is None or not (v in (0, 65535) or lo <= v <= hi)]
+               if v is None or not (v in (RC_RELEASE, RC_KEEP) or lo <= v <= hi)]
         if bad:
             self.counters["rc_override_rejected"] += 1
             self._warn("rc_override", M.MAV_SEVERITY_WARNING,
-                       f"RC override refused: chan{bad[0][0]} = {bad[0][1]} not 0, 65535 or {lo}..{hi}")
+                       f"RC override refused: chan{bad[0][0]} = {bad[0][1]} "
+                       f"not {RC_RELEASE}, {RC_KEEP} or {lo}..{hi}")
             return
         self.fw.rc_override(channels)
 
@@ -499,7 +503,7 @@ class Endpoint:
 
     def _msg_rc_channels(self):
         ch = list(self.fw.rc_channels_us()) + [0] * 18
-        return M.MAVLink_rc_channels_message(self._boot_ms(), 8, *ch[:18], 255)
+        return M.MAVLink_rc_channels_message(self._boot_ms(), hal.RC_CHANNELS, *ch[:18], 255)
 
     def _msg_servo_output_raw(self):
         pwm = list(self.fw.status.pwm_us) + [0] * 4
@@ -540,5 +544,5 @@ def _f32(v: float) -> float:
 def _int16(v: float) -> int:
     """A telemetry value in an int16 field: saturated, and 0 for NaN."""
     if not math.isfinite(v):
-        return 0 if math.isnan(v) else (32767 if v > 0 else -32768)
-    return max(-32768, min(32767, int(round(v))))
+        return 0 if math.isnan(v) else (hal.INT16_MAX if v > 0 else hal.INT16_MIN)
+    return max(hal.INT16_MIN, min(hal.INT16_MAX, int(round(v))))

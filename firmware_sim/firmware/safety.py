@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -107,7 +108,58 @@ def compass_innovation_rad(rot_body_to_ned, mag_body, mag_ref_ned) -> float:
     """Angle between the compass reading and the reference field seen through the estimate."""
     pred = rot_body_to_ned.T @ np.asarray(mag_ref_ned, dtype=float)
     m = np.asarray(mag_body, dtype=float)
-    nm, npred = float(np.linalg.norm(m)), float(np.linalg.norm(pred))
+    # |v| as numpy's norm computes it, sqrt(v . v), without its per-call overhead.
+    nm, npred = math.sqrt(float(m.dot(m))), math.sqrt(float(pred.dot(pred)))
     if nm < 1e-9 or npred < 1e-9 or not math.isfinite(nm):
         return 0.0        # no reading yet: nothing to compare (the compass health says so)
     return math.acos(max(-1.0, min(1.0, float(pred @ m) / (nm * npred))))
+
+
+MAX_GYRO_BIAS_RAD_S = 0.5   # MEMS gyro offsets are ~0.01-0.1 rad/s; beyond this the estimate is off
+EST_OK_AGAIN = 0.7          # hysteresis: back to OK below 70 % of the innovation limit
+
+
+class MonitorState(NamedTuple):
+    innovation_rad: float = 0.0     # low-passed compass innovation
+    estimate_ok: bool = True        # the compass agrees with the attitude estimate
+    crash_s: float = 0.0            # how long the crash condition has held
+
+
+def estimator_health(est, mag_gauss, mag_new: bool, st: MonitorState, params: SafetyParams,
+                     mag_ref_ned, filter_dt: float) -> tuple[MonitorState, str | None]:
+    """Low-passed compass innovation against the estimate (module docstring) and the
+    bias check; returns the new state and, when the verdict changes, what to say.
+    ``filter_dt`` is the time between compass samples."""
+    innov = st.innovation_rad
+    if mag_new:
+        e = compass_innovation_rad(est.rot, mag_gauss, mag_ref_ned)
+        a = min(1.0, filter_dt / params.est_filter_s)
+        innov += a * (e - innov)
+    limit = math.radians(params.est_innov_max_deg)
+    # An innovation hovering at the limit must not fill the link with alternating texts.
+    ok = innov <= (limit if st.estimate_ok else EST_OK_AGAIN * limit)
+    # A bias estimate beyond any real gyro's offset is a filter gone wrong.
+    ok = ok and all(abs(b) < MAX_GYRO_BIAS_RAD_S for b in est.bias_rad_s)
+    text = None
+    if ok != st.estimate_ok:
+        text = ("Estimator OK again" if ok else
+                f"Estimator off: compass disagrees by {math.degrees(innov):.0f} deg")
+    if ok == st.estimate_ok and innov == st.innovation_rad:
+        return st, None
+    return MonitorState(innov, ok, st.crash_s), text
+
+
+def crash_check(q_desired, est, armed: bool, st: MonitorState, params: SafetyParams,
+                dt: float) -> tuple[MonitorState, bool]:
+    """Out of control (attitude error large) and not climbing for crash_time_s;
+    returns the new state and whether to disarm now."""
+    crashing = (params.crash_check and armed
+                and attitude_error_rad(q_desired, est.q) > math.radians(params.crash_angle_err_deg)
+                and est.height.climb_rate_m_s < params.crash_climb_min_m_s)
+    held = st.crash_s + dt if crashing else 0.0
+    crashed = held >= params.crash_time_s
+    if crashed:
+        held = 0.0
+    if held == st.crash_s:
+        return st, crashed
+    return MonitorState(st.innovation_rad, st.estimate_ok, held), crashed

@@ -81,11 +81,23 @@ def test_mixer_is_the_inverse_of_m(vehicle):
     np.testing.assert_allclose(mixer.M_inv, np.linalg.inv(m), rtol=1e-9, atol=1e-6)
 
 
-def test_thesis_printed_4_14_is_not_the_inverse(vehicle):
+def test_our_mixer_meets_the_demand_where_printed_4_14_does_not(vehicle):
+    """The forward model (4.13) is the oracle: the rotor speeds our mixer picks
+    give back the demanded torque and thrust, and a pure thrust is shared
+    equally (w_i^2 = T/4b).  The thesis's printed (4.14) gives rotor 1 another
+    speed for the same demand (the erratum in docs/conventions.md)."""
     b, d, k = vehicle.rotors.thrust_coeff, vehicle.airframe.arm_length_m, vehicle.rotors.torque_coeff
-    T, tau2, tau3 = 12.0, 0.0, 0.0
-    printed_w1_sq = (2 / b * T + 4 / (d * b) * tau2 + 2 / k * tau3) / 9
-    assert printed_w1_sq != pytest.approx(T / (4 * b), rel=0.01)
+    mixer = Mixer(vehicle)
+    T = 12.0
+    hover = mixer.mix([0.0, 0.0, 0.0], T)
+    np.testing.assert_allclose(hover.omega_sq, T / (4 * b), rtol=1e-12)
+    for tau1, tau2, tau3 in ((0.0, 0.0, 0.0), (0.0, 0.3, 0.0), (0.1, -0.2, 0.02)):
+        res = mixer.mix([tau1, tau2, tau3], T)
+        assert not res.saturated
+        np.testing.assert_allclose(mixer_matrix(vehicle) @ res.omega_sq, [tau1, tau2, tau3, T],
+                                   rtol=1e-9, atol=1e-9)
+        printed_w1_sq = (2 / b * T + 4 / (d * b) * tau2 + 2 / k * tau3) / 9
+        assert printed_w1_sq != pytest.approx(res.omega_sq[0], rel=0.01)
 
 
 @settings(max_examples=300, deadline=None)

@@ -8,59 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink import mavutil
 
-from firmware_sim import configs
 from firmware_sim.firmware import param_table
-from firmware_sim.firmware.endpoint import Endpoint
-from firmware_sim.firmware.param_table import ParamStore
-from firmware_sim.sitl import PilotInput, Sitl
+from firmware_sim.sitl import PilotInput
 from flightmath import quaternion as Q
 from flightmath.mavlink_codec import make_codec, mavlink as M
 
-class Harness:
-    """The firmware in SITL with a ground-station codec on the other end of its UART."""
-
-    def __init__(self, eeprom=None, key=None, gcs_key=None, seed=0):
-        self.vehicle, fw, world, sensors = (configs.load_vehicle(), configs.load_firmware(),
-                                            configs.load_world(), configs.load_sensors())
-        self.sitl = Sitl(self.vehicle, fw, world, sensors, seed=seed)
-        self.store = ParamStore.open(fw, eeprom)
-        self.sitl.firmware.update_params(self.store.params)
-        self.ep = Endpoint(self.sitl.firmware, self.store, key=key)
-        self.sitl.attach_endpoint(self.ep)
-        self.gcs = make_codec(255, 190, gcs_key, initial_timestamp=10**12)
-        self.pending = b""
-        self.received = []
-        self.pilot = PilotInput(mode_switch=-1.0)
-        self.heartbeats = True
-
-    def send(self, msg):
-        self.pending += bytes(msg.pack(self.gcs))
-
-    def tick(self, n=1):
-        for _ in range(n):
-            if self.heartbeats and self.sitl.firmware.tick_count % 100 == 0:
-                self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-            data, self.pending = self.pending, b""
-            out = self.sitl.step(self.pilot, data)
-            for m in self.gcs.parse_buffer(out) or []:
-                m.tick = self.sitl.firmware.tick_count
-                self.received.append(m)
-
-    def of_type(self, kind):
-        return [m for m in self.received if m.get_type() == kind]
-
-    def command(self, cmd, *params, ticks=3):
-        p = list(params) + [0] * (7 - len(params))
-        self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        self.tick(ticks)
-        return [a for a in self.of_type("COMMAND_ACK") if a.command == cmd][-1]
-
-    def set_mode(self, mode):
-        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
-
-    def setpoint(self, q, thrust):
-        self.send(M.MAVLink_set_attitude_target_message(self.sitl.firmware.tick_count * 10, 1, 1, 0b111,
-                                                        [float(v) for v in q], 0, 0, 0, thrust))
+from .harness import Harness, arm_in_guided
 
 
 def test_heartbeat_names_the_mode_as_arducopter_does():
@@ -153,15 +106,9 @@ def test_parameter_list_set_range_check_and_persistence(tmp_path):
     assert h2.sitl.firmware.params.observer.kind == "standard"
 
 
-def _arm_in_guided(h):
-    h.tick(150)
-    assert h.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-    assert h.set_mode(20).result == M.MAV_RESULT_ACCEPTED
-
-
 def test_bad_setpoints_rejected_counted_reported_once():
     h = Harness()
-    _arm_in_guided(h)
+    arm_in_guided(h)
     for q in ([math.nan, 0, 0, 0], [1.0, 0.0, 0.0, 0.05], [0.9, 0, 0, 0]):  # norms nan, 1.00125, 0.9
         h.setpoint(q, 0.3)
         h.tick()
@@ -177,7 +124,7 @@ def test_bad_setpoints_rejected_counted_reported_once():
 
 def test_setpoints_stop_level_within_0_2_s_plus_two_ticks():
     h = Harness()
-    _arm_in_guided(h)
+    arm_in_guided(h)
     tilt_q = Q.from_euler(0.1, 0.0, 0.0)
     hover = h.vehicle.mass_kg * 9.81 / h.vehicle.max_collective_thrust_n
     for _ in range(100):
@@ -201,7 +148,7 @@ def test_setpoints_stop_level_within_0_2_s_plus_two_ticks():
 
 def test_heartbeats_stop_land_after_5_s():
     h = Harness()
-    _arm_in_guided(h)
+    arm_in_guided(h)
     h.set_mode(2)
     h.tick(50)
     h.heartbeats = False
@@ -323,12 +270,12 @@ def test_status_texts_are_bounded_and_the_newest_still_go_out():
     h = Harness()
     h.tick(2)
     for i in range(MESSAGES_KEPT + 40):
-        h.sitl.firmware._say(f"note {i}")
+        h.sitl.firmware.say(f"note {i}")
     h.tick(2)
     st = h.sitl.firmware.status
     assert len(st.messages) == MESSAGES_KEPT and st.messages_total >= MESSAGES_KEPT + 40
     texts = [t.text for t in h.of_type("STATUSTEXT") if t.text.startswith("note ")]
     assert texts == [f"note {i}" for i in range(40, MESSAGES_KEPT + 40)]
-    h.sitl.firmware._say("note after")
+    h.sitl.firmware.say("note after")
     h.tick(1)
     assert h.of_type("STATUSTEXT")[-1].text == "note after"

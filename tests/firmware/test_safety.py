@@ -18,7 +18,7 @@ from firmware_sim.world.dynamics import Q as QS, V as VS, W as WS
 from flightmath import quaternion as Q
 from flightmath.mavlink_codec import mavlink as M
 
-from .test_endpoint import Harness, _arm_in_guided
+from .harness import Harness, arm_in_guided
 
 DENIED, ACCEPTED = M.MAV_RESULT_DENIED, M.MAV_RESULT_ACCEPTED
 
@@ -36,7 +36,7 @@ def hover_thrust(h) -> float:
 
 def climb_in_guided(h, ticks=300):
     """Armed in GUIDED_NOGPS, then level setpoints slightly above hover: ~1.5 m up."""
-    _arm_in_guided(h)
+    arm_in_guided(h)
     for _ in range(ticks):
         h.setpoint(Q.from_euler(0.0, 0.0, 0.0), 1.05 * hover_thrust(h))
         h.tick()
@@ -207,7 +207,7 @@ def test_an_inverted_quaternion_setpoint_does_not_flip_the_vehicle():
 
 def test_guided_thrust_is_held_within_its_limits():
     h = Harness()
-    _arm_in_guided(h)
+    arm_in_guided(h)
     sp = h.sitl.firmware.params.safety
     t_max = h.vehicle.max_collective_thrust_n
     h.setpoint([1.0, 0.0, 0.0, 0.0], 1.0)
