@@ -30,7 +30,7 @@ from flightmath.vehicle import Vehicle
 from firmware_sim import hal
 
 from . import failsafes, modes
-from .altitude import AltitudeHoldState, HeightEstimate
+from .altitude import HeightEstimate
 from .arming import ARM, DISARM, ArmingState, Health, preflight_failures, stick_gesture
 from .config import MODE_GUIDED_NOGPS, MODE_LAND, MODE_STABILIZE, FirmwareParams, LoopRates
 from .control import control, outputs
@@ -40,9 +40,9 @@ from .mixer import Mixer
 from .modes import ModeState
 from .observer import Observer, ObserverState
 from .records import TickRecords
-from .safety import MonitorState, crash_check, estimator_health
+from .safety import DISARM_FORCE_MAGIC, MonitorState, crash_check, estimator_health
 from .sensors import MagCorrection, SensorState, health, read_sensors, rc_override
-from .setpoint import SetpointState, guided_setpoint, heading_rad, setpoint
+from .setpoint import SetpointState, guided_setpoint, setpoint, take_off_targets
 
 MESSAGES_KEPT = 256      # status texts the firmware keeps for its STATUSTEXT sender
 
@@ -147,11 +147,7 @@ class Firmware:
             self.say("Arm: " + reasons[0])
             return reasons
         self.arming = self.arming._replace(armed=True)
-        # Take off toward where the vehicle is: height and heading now, a fresh integrator.
-        sp = self.setpoints
-        self.setpoints = SetpointState(heading_rad(self.state.q), self.height.height_m,
-                                       AltitudeHoldState(), sp.guided_q, sp.guided_thrust_n,
-                                       sp.guided_tick)
+        self.setpoints = take_off_targets(self.setpoints, self.state.q, self.height.height_m)
         self.say("Arming motors")
         return []
 
@@ -164,7 +160,7 @@ class Firmware:
         """A ground station's disarm; the reason it was refused, or None (done).
         ArduCopter refuses it in flight (a free fall) unless forced."""
         if self.armed and not force and not self.landed:
-            why = f"Disarm refused: flying ({self.height.height_m:.2f} m); force with 21196"
+            why = f"Disarm refused: flying ({self.height.height_m:.2f} m); force with {DISARM_FORCE_MAGIC}"
             self.say(why)
             return why
         self.disarm("Disarming motors")

@@ -1,6 +1,8 @@
 """Vehicle-side safety as ArduCopter does it: lean limit, crash check, estimator health.
 
 Pure laws with their parameters; the firmware tick (:mod:`.loop`) composes them.
+The two monitors (:func:`estimator_health`, :func:`crash_check`) keep their
+filter and timer in a :class:`MonitorState` and return its successor.
 
 Lean limit (ArduCopter ``ANGLE_MAX``).  A desired attitude ``q`` (body -> NED)
 is split into swing and twist about the body z axis,

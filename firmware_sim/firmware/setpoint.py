@@ -102,6 +102,12 @@ def _with(st: SetpointState, yaw: float) -> SetpointState:
                          st.guided_tick)
 
 
+def take_off_targets(st: SetpointState, q, height_m: float) -> SetpointState:
+    """At arming: hold the present heading and height, the integrator from zero."""
+    return SetpointState(heading_rad(q), height_m, AltitudeHoldState(), st.guided_q, st.guided_thrust_n,
+                         st.guided_tick)
+
+
 def guided_setpoint(st: SetpointState, q, thrust_normalised: float, max_thrust_n: float,
                     tick: int) -> SetpointState:
     """A GUIDED_NOGPS setpoint: attitude and collective thrust as a fraction
