@@ -36,7 +36,7 @@ import numpy as np
 
 from flightmath._jit import compiled_signatures
 from flightmath.clock import StallInjector
-from flightmath.mavlink_codec import make_codec, mavlink, read_key_file
+from flightmath.mavlink_codec import make_codec, mavlink, read_key_file, signing_timestamp
 from flightmath.quaternion import to_euler
 
 from .firmware.endpoint import Endpoint
@@ -117,7 +117,7 @@ def make_sitl(args, vehicle, fw_params, world, sensors, realtime: bool) -> tuple
     store = ParamStore.open(fw_params, args.eeprom)
     sitl = Sitl(vehicle, store.params, world, sensors, seed=args.seed, realtime=realtime)
     endpoint = Endpoint(sitl.firmware, store, key=key,
-                        signing_timestamp=int((time.time() - 1420070400) * 1e5))
+                        signing_timestamp=signing_timestamp(time.time()))
     sitl.attach_endpoint(endpoint)
     return sitl, endpoint
 

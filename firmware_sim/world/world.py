@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightmath._jit import njit
+from flightmath.magnetometer_model import THUNDER_BAY_FIELD_NED_GAUSS
 from flightmath.params import spec
 from flightmath.quaternion import from_euler, matrix_elements
 from flightmath.vehicle import GRAVITY_M_S2, Vehicle, omega_from_pwm
@@ -39,7 +40,7 @@ class WorldParams:
     physics: PhysicsParams = PhysicsParams()
     platform: PlatformParams = PlatformParams()
     initial: InitialPose = InitialPose()
-    mag_field_ned_gauss: tuple[float, ...] = spec((0.15550, -0.01036, 0.54601), length=3,
+    mag_field_ned_gauss: tuple[float, ...] = spec(THUNDER_BAY_FIELD_NED_GAUSS, length=3,
                                                   ge=-2.0, le=2.0, unit="G",
                                                   doc="the Earth's field where it flies (thesis 3.2.2)")
 
