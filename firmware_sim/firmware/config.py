@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from flightmath.magnetometer_model import CALIBRATION_LIMITS, THUNDER_BAY_FIELD_NED_GAUSS
 from flightmath.params import ConfigError, spec
 
 from .altitude import AltitudeParams
@@ -28,11 +29,13 @@ MODE_NAMES = {MODE_STABILIZE: "STABILIZE", MODE_ALT_HOLD: "ALT_HOLD", MODE_LAND:
 @dataclass(frozen=True)
 class MagCalibration:
     """(3.1): ``m~ = K_m(E, rho) m + xi``; the firmware applies (3.2).  Table 3.3."""
-    scale: tuple[float, ...] = spec((0.7755, 0.7583, 0.6833), length=3, gt=0.1, le=10.0)
-    misalignment_rad: tuple[float, ...] = spec((-0.0421, 0.0078, -0.0464), length=3,
-                                               ge=-0.5, le=0.5, unit="rad")
-    offset_gauss: tuple[float, ...] = spec((0.0952, 0.0045, 0.0854), length=3, ge=-2.0, le=2.0,
-                                           unit="G")
+    # The limits are flightmath's, shared with the ground station's fit check and MAGCAL_*.
+    scale: tuple[float, ...] = spec((0.7755, 0.7583, 0.6833), length=3,
+                                    **CALIBRATION_LIMITS["scale"])
+    misalignment_rad: tuple[float, ...] = spec((-0.0421, 0.0078, -0.0464), length=3, unit="rad",
+                                               **CALIBRATION_LIMITS["misalignment_rad"])
+    offset_gauss: tuple[float, ...] = spec((0.0952, 0.0045, 0.0854), length=3, unit="G",
+                                           **CALIBRATION_LIMITS["offset_gauss"])
 
 
 @dataclass(frozen=True)
@@ -61,7 +64,7 @@ class FirmwareParams:
     loop_rate_hz: int = spec(100, ge=50, le=1000, unit="Hz", doc="thesis 3.1.2")
     mag_rate_hz: int = spec(50, ge=1, le=100, unit="Hz")
     sonar_rate_hz: int = spec(20, ge=1, le=100, unit="Hz")
-    mag_ref_ned_gauss: tuple[float, ...] = spec((0.15550, -0.01036, 0.54601), length=3,
+    mag_ref_ned_gauss: tuple[float, ...] = spec(THUNDER_BAY_FIELD_NED_GAUSS, length=3,
                                                 ge=-2.0, le=2.0, unit="G",
                                                 doc="Thunder Bay (thesis 3.2.2)")
     gyro_cal_s: float = spec(1.0, ge=0.0, le=10.0, unit="s",
