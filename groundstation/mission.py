@@ -29,7 +29,7 @@
 Invalid flow while flying on flow: ridden out on the last setpoint for
 ``invalid_flow_hold_s``, then hold level on the sonar (ALT_HOLD with the
 throttle centred); back to the flow law after ``resume_valid_frames`` valid
-frames in a row, or LAND (the vehicle's own sonar descent) if the flow stays
+frames in a row (default 1), or LAND (the vehicle's own sonar descent) if the flow stays
 invalid for ``invalid_flow_land_s``.
 
 The vehicle leaving GUIDED_NOGPS by itself while the mission flies on flow
@@ -110,9 +110,11 @@ class MissionParams:
                                       doc="invalid this long: hold on the sonar (the vehicle's "
                                           "own setpoint timeout is 0.2 s)")
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
-    resume_valid_frames: int = spec(3, ge=1, le=100,
+    resume_valid_frames: int = spec(1, ge=1, le=100,
                                     doc="valid flow frames in a row before HOLD hands back to the "
-                                        "flow law (one good frame amid bad ones must not flip it)")
+                                        "flow law; more stops flow valid one frame in two from "
+                                        "toggling HOVER/HOLD, but each HOLD lasts longer (3 made "
+                                        "a fixed-gain landing bounce: 0.18 m, not 0.02 m)")
     touchdown_height_m: float = spec(0.16, gt=0.0, le=1.0, unit="m",
                                      doc="sonar with the gear down (its 6 in minimum reads 0.152)")
     touchdown_hold_s: float = spec(0.7, gt=0.0, le=10.0, unit="s",

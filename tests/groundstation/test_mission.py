@@ -1,4 +1,6 @@
 """The mission state machine driven through its phases by observations."""
+import dataclasses
+
 from groundstation.mission import MissionParams, MissionState, Observation, Phase, step
 
 P = MissionParams(hover_s=5.0)
@@ -124,15 +126,21 @@ def _valid_frames(state, t0, n, sonar_m=1.0, mode=""):
 
 
 def test_one_good_frame_amid_bad_ones_does_not_flip_hold_back():
-    """The issue-12 flapping case: flow valid one frame in two must not toggle
-    HOVER <-> HOLD at frame rate; HOLD stays until a run of valid frames."""
+    """The issue-12 flapping case: with resume_valid_frames = 3, flow valid one frame in
+    two does not toggle HOVER <-> HOLD at frame rate; HOLD stays until a run of valid
+    frames (the default, 1, hands back at the first)."""
+    p3 = dataclasses.replace(P, resume_valid_frames=3)
     state = MissionState(phase=Phase.HOLD, since_s=0.0, resume=Phase.HOVER, invalid_since_s=0.0)
     phases = []
     for k in range(40):                       # 1.6 s, valid on every other frame
         state, _ = step(state, Observation(0.04 * k, **GOOD, armed=True, sonar_m=1.0,
-                                           flow_valid=k % 2 == 0), P)
+                                           flow_valid=k % 2 == 0), p3)
         phases.append(state.phase)
     assert set(phases) == {Phase.HOLD}
+    for k in range(3):                        # then three good frames in a row hand back
+        state, _ = step(state, Observation(2.0 + 0.04 * k, **GOOD, armed=True, sonar_m=1.0,
+                                           flow_valid=True), p3)
+    assert state.phase == Phase.HOVER
 
 
 def test_the_vehicle_leaving_guided_by_itself_is_not_fought():
