@@ -133,10 +133,10 @@ class Perceiver:
             op = self.operator.get_nowait()    # one command a frame; none is ever lost
         except queue.Empty:
             op = None
+        sonar = c.latest_with_time("DISTANCE_SENSOR")     # one read for the mission and the law
         obs = observation(now, est, c.vehicle_state, c.timesync_synced,
-                          c.latest_with_time("ATTITUDE_QUATERNION"),
-                          c.latest_with_time("DISTANCE_SENSOR"), op)
+                          c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op)
         att_now = c.attitude_at(now)
         return Percept(now=now, frame=frame, t_frame=t_frame, est=est, obs=obs,
                        yaw_now_rad=None if att_now is None else float(to_euler(att_now[0])[2]),
-                       sonar_h_m=sonar_height_m(c.latest("DISTANCE_SENSOR")))
+                       sonar_h_m=sonar_height_m(None if sonar is None else sonar[1]))
