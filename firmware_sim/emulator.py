@@ -30,7 +30,7 @@ import json
 import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -90,6 +90,10 @@ class TruthPublisher:
         self.sock.close()
 
 
+TIMING_PARTS = ("world_and_firmware", "camera", "links_and_truth", "waiting_for_peer",
+                "sleeping_to_deadline")
+
+
 @dataclass
 class Emulator:
     sitl: Sitl
@@ -107,6 +111,8 @@ class Emulator:
     frame_worker: object | None = None  # real time: firmware_sim.frame_worker.FrameWorker
     overruns: int = 0
     max_tick_s: float = 0.0
+    # Wall seconds by part of the loop (summary "timing_s"): where a run's time goes.
+    timing_s: dict = field(default_factory=lambda: dict.fromkeys(TIMING_PARTS, 0.0))
 
 
 def make_sitl(args, vehicle, fw_params, world, sensors, realtime: bool) -> tuple[Sitl, Endpoint]:
@@ -184,21 +190,29 @@ def run(emu: Emulator) -> None:
         from .frame_worker import FrameWorker
         worker = emu.frame_worker = FrameWorker(emu.camera, pacing, emu.latency)
     pacing.start(sitl)
+    spent = emu.timing_s
+    clock = time.perf_counter
     while emu.duration_s is None or sitl.world.t_s < emu.duration_s:
-        t0 = time.perf_counter()
+        t0 = clock()
         waited0 = pacing.waited_s
         rx = pacing.receive(sitl.world.t_s)
         if emu.hand is not None:
             emu.hand.apply(sitl.world)
+        t1 = clock()
         tx = sitl.step(BENCH_TRANSMITTER, rx)
         now = sitl.world.t_s
         if emu.latency is not None:
             emu.latency.after_tick()
+        t2 = clock()
         if tx:
             pacing.transmit(tx, now)
         tick = sitl.firmware.tick_count
         if emu.truth_every and tick % emu.truth_every == 0:
             emu.truth.publish(sitl)
+        # Frames due go out before this tick's frame is rendered: in lockstep the
+        # render then overlaps the ground station's work on the frame just sent.
+        pacing.end_of_tick(tick, now)
+        t3 = clock()
         if emu.frame_every and tick % emu.frame_every == 0:
             if worker is not None:
                 worker.capture(sitl.world)          # rendered beside the loop
@@ -208,13 +222,19 @@ def run(emu: Emulator) -> None:
                     pacing.frame(frame, now)
                     if emu.latency is not None:
                         emu.latency.captured(frame.t_capture_s)
+        t4 = clock()
         # The tick's own work: in lockstep, less the waits for the ground
         # station; in real time, less the sleep to the deadline (inside step).
-        work = time.perf_counter() - t0 - (pacing.waited_s - waited0) - sitl.clock.slept_s
+        waited, slept = pacing.waited_s - waited0, sitl.clock.slept_s   # (this tick's sleep)
+        work = t4 - t0 - waited - slept
         emu.max_tick_s = max(emu.max_tick_s, work)
         if lockstep and work > tick_s:
             emu.overruns += 1
-        pacing.end_of_tick(tick, now)
+        spent["world_and_firmware"] += t2 - t1 - slept
+        spent["camera"] += t4 - t3
+        spent["links_and_truth"] += (t1 - t0) + (t3 - t2) - waited
+        spent["waiting_for_peer"] += waited
+        spent["sleeping_to_deadline"] += slept
         stall.maybe_stall()
     # (real time: the clock counts late ticks itself)
 
@@ -222,6 +242,7 @@ def run(emu: Emulator) -> None:
 def summary(emu: Emulator, stopped_by: str) -> dict:
     sitl = emu.sitl
     out = {
+        "timing_s": {k: round(v, 3) for k, v in emu.timing_s.items()},
         "ticks": sitl.firmware.tick_count,
         "sim_time_s": round(sitl.world.t_s, 3),
         "frames": emu.pacing.frames,

@@ -162,6 +162,7 @@ class LockstepPacing:
                            ("video", f"127.0.0.1:{self.video.port}")]
         self._pending: deque = deque()     # (due sim time, frame)
         self._fed = self._written = 0
+        self._unacked: tuple[int, float] | None = None   # (seq, when its answer goes on air)
         self.frames = 0
         self.waited_s = 0.0
 
@@ -172,6 +173,7 @@ class LockstepPacing:
         self.radio.attach()
 
     def receive(self, now_s: float) -> bytes:
+        self._collect()
         self.radio.deliver(now_s)
         due = self.radio.delivered("to_vehicle")
         t0 = time.perf_counter()
@@ -202,16 +204,35 @@ class LockstepPacing:
 
     def frame(self, frame, now_s: float) -> None:
         self._pending.append((frame.t_capture_s + self.video_latency_s, frame))
+        self._send_due(now_s)              # zero video latency: due in its own tick
 
     def end_of_tick(self, tick: int, now_s: float) -> None:
+        self._send_due(now_s)
+
+    def _send_due(self, now_s: float) -> None:
         while self._pending and self._pending[0][0] <= now_s + 1e-9:
             _, frame = self._pending.popleft()
+            self._collect()
             self.radio.deliver(now_s)
-            t0 = time.perf_counter()
-            ground_total = self.video.exchange(frame, now_s, self.radio.delivered("to_ground"))
-            self.radio.take("ground", ground_total, now_s + self.compute_s)
-            self.waited_s += time.perf_counter() - t0
+            self.video.send(frame, now_s, self.radio.delivered("to_ground"))
+            self._unacked = (int(frame.seq), now_s + self.compute_s)
             self.frames += 1
+
+    def _collect(self) -> None:
+        """Wait for the ack of the frame sent last and put the ground station's
+        bytes on the air at the frame's time plus ``compute_s``.  Called before
+        the radio next moves a byte (the next tick's ``receive``, or the next
+        frame), so the bytes are on the air before anything later is delivered
+        and the ground station never sees telemetry past the count its frame
+        announced: the run is the one a blocking exchange would give."""
+        if self._unacked is None:
+            return
+        seq, on_air_s = self._unacked
+        t0 = time.perf_counter()
+        ground_total = self.video.wait_ack(seq)
+        self.radio.take("ground", ground_total, on_air_s)
+        self.waited_s += time.perf_counter() - t0
+        self._unacked = None
 
     def stats(self) -> dict:
         return {"radio": self.radio.stats()}

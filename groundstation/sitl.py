@@ -340,6 +340,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     start = time.monotonic()
     emulator = Emulator(cmd)
     loop = None
+    ready_s = flown_s = None
     interrupted = False
     phases: list[tuple[float, str]] = []
     signatures_ready = None
@@ -384,6 +385,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
             if recorder is not None:
                 recorder.attach(loop, source="sitl", scenario=str(scenario), seed=seed)
             flying = time.monotonic()
+            ready_s = flying - start
             try:
                 # Lockstep ends on simulated time alone (a wall-clock limit would
                 # make a slow machine's run a different run); real time on the
@@ -405,6 +407,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
                         break        # a hover mission hovers until told: here, hover_s
             except KeyboardInterrupt:
                 interrupted = True
+            flown_s = time.monotonic() - flying
             # In lockstep the last frame is left unanswered, so the emulator
             # stops exactly there (the same tick every run) instead of running on.
             source.close(ack=not lockstep)
@@ -444,6 +447,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     summary["flow_rows"] = loop.log.rows if loop else []
     summary["truth"] = {k: v.tolist() for k, v in table.items()}
     summary["emulator"] = emu_summary
+    summary["timing_s"] = _timing(ready_s, flown_s, loop, emu_summary)
     if recorder is not None:
         summary["recording"] = {"folder": str(recorder.folder), **recorder.counts()}
     if forwarder is not None:
@@ -455,9 +459,24 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     return summary
 
 
+def _timing(ready_s, flown_s, loop, emu_summary: dict) -> dict:
+    """Where the run's wall time went: start-up (both processes importing and
+    loading their kernels), then the flight split by process and part."""
+    if ready_s is None or flown_s is None or loop is None:
+        return {}
+    gs = loop.perceiver.timing_s
+    out = {"startup": round(ready_s, 3), "flight": round(flown_s, 3),
+           "groundstation": {"waiting_for_frames": round(gs["waiting_for_frames"], 3),
+                             "flow": round(gs["flow"], 3),
+                             "mission_control_link": round(flown_s - sum(gs.values()), 3)}}
+    if "timing_s" in emu_summary:
+        out["emulator"] = emu_summary["timing_s"]
+    return out
+
+
 # Fields of the summary that depend on the wall clock (everything else is the
 # same for the same seed in lockstep).
-WALL_CLOCK_FIELDS = ("wall_time_s", "latency_wall_ms", "deadline_misses", "interrupted")
+WALL_CLOCK_FIELDS = ("wall_time_s", "latency_wall_ms", "deadline_misses", "interrupted", "timing_s")
 
 
 def main(args) -> int:

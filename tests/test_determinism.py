@@ -1,7 +1,7 @@
 """A seed is one run: lockstep owes nothing to the wall clock (issue 10).
 
-The README's own command, ``groundstation sitl --lockstep --json``, flown four
-ways for each of two scenarios, must print the same summary but for the
+The README's own command, ``groundstation sitl --lockstep --json``, flown in
+several ways for each of two scenarios, must print the same summary but for the
 wall-clock fields (``groundstation.sitl.WALL_CLOCK_FIELDS``):
 
 * warm -- the JIT cache as the rest of the suite left it;
@@ -12,7 +12,10 @@ wall-clock fields (``groundstation.sitl.WALL_CLOCK_FIELDS``):
   loops (``FLOWLAND_TEST_STALL``), far longer than any frame's work.
 
 Each variant is a different wall-clock history; lockstep hands every byte and
-frame over by count, so none of it may show in the flight.
+frame over by count, so none of it may show in the flight.  The cold flight,
+which compiles every kernel of both processes (the dearest variant by far),
+flies one scenario: what a compile does to the wall clock does not depend on
+the deck under the vehicle.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from groundstation.sitl import WALL_CLOCK_FIELDS
 pytestmark = pytest.mark.slow
 
 CASES = [("land_sine", 0), ("land_sum_of_sines", 3)]
+COLD_CASE = "land_sum_of_sines"
 
 
 def _fly(scenario: str, seed: int, env: dict, cwd) -> dict:
@@ -53,12 +57,14 @@ VARIANTS = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Every (scenario, variant) flight.  Warm, cold and stalled fly side by side (six
+    """Every (scenario, variant) flight.  Warm, cold and stalled fly side by side (five
     flights, loading each other), then the loaded ones with a busy-loop process beside."""
     out = {}
     jobs = []
     for scenario, seed in CASES:
         for name, env in VARIANTS.items():
+            if name == "cold" and scenario != COLD_CASE:
+                continue
             tmp = tmp_path_factory.mktemp(f"{scenario}-{name}")
             jobs.append(((scenario, name), scenario, seed, env(tmp), tmp))
     with ThreadPoolExecutor(len(jobs)) as pool:
@@ -78,10 +84,11 @@ def runs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("scenario,seed", CASES)
-def test_four_wall_clock_histories_fly_one_run(runs, scenario, seed):
+def test_every_wall_clock_history_flies_one_run(runs, scenario, seed):
     mine = {variant: summary for (sc, variant), summary in runs.items() if sc == scenario}
-    assert set(mine) == {"warm", "cold", "stalled", "loaded"}
-    assert mine["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
+    assert set(mine) == {"warm", "stalled", "loaded"} | ({"cold"} if scenario == COLD_CASE else set())
+    if "cold" in mine:
+        assert mine["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
     reference = _comparable(mine["warm"])
     assert reference["touched_down"], reference
     for name, summary in mine.items():

@@ -11,9 +11,11 @@ hand-over is counted in bytes, never waited for by time:
   master until exactly ``total`` bytes have come from that side (the writer
   said how many it wrote); ``deliver(now)`` writes what is due by ``now``.
 * :class:`LockstepVideo` -- one TCP client; each frame carries the count of
-  radio bytes delivered to the ground station so far, and the call blocks
-  until the ground station acknowledges the frame with the count of bytes
-  it has written to its radio port (``flightmath.video_wire``).
+  radio bytes delivered to the ground station so far, and the ground station
+  acknowledges it with the count of bytes it has written to its radio port
+  (``flightmath.video_wire``).  Sending and waiting for the ack are separate
+  calls, so the emulator renders the next frame while the ground station
+  computes (``firmware_sim.pacing.LockstepPacing``).
 """
 from __future__ import annotations
 
@@ -127,10 +129,11 @@ class LockstepVideo:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._client = conn
 
-    def exchange(self, frame, t_sent_s: float, radio_bytes: int) -> int:
+    def send(self, frame, t_sent_s: float, radio_bytes: int) -> None:
         """Send ``frame`` (delivered at sim time ``t_sent_s``, after the radio
-        delivered ``radio_bytes`` to the ground station in all); return the
-        ground station's byte count from its ack."""
+        delivered ``radio_bytes`` to the ground station in all); its ack is
+        read by :meth:`wait_ack`, so the caller may work while the ground
+        station does."""
         img = np.ascontiguousarray(frame.image, dtype=np.uint8)
         t_cap_ns = int(round(frame.t_capture_s * 1e9))
         header = pack_header(int(frame.seq), int(round(frame.t_capture_s * 1e6)), t_cap_ns,
@@ -141,18 +144,31 @@ class LockstepVideo:
         try:
             c.sendall(header)
             c.sendall(memoryview(img).cast("B"))
-            buf = b""
+        except socket.timeout:
+            raise LinkTimeout(f"frame {frame.seq} not taken within {self.timeout_s:g} s") from None
+
+    def wait_ack(self, seq: int) -> int:
+        """The ground station's byte count from its ack of frame ``seq``."""
+        c = self._client
+        c.settimeout(self.timeout_s)
+        buf = b""
+        try:
             while len(buf) < ACK.size:
                 chunk = c.recv(ACK.size - len(buf))
                 if not chunk:
                     raise LinkTimeout("the ground station closed the video link")
                 buf += chunk
         except socket.timeout:
-            raise LinkTimeout(f"no ack for frame {frame.seq} within {self.timeout_s:g} s") from None
-        seq, n = unpack_ack(buf, "lockstep video ack")
-        if seq != frame.seq & 0xFFFFFFFF:
-            raise ValueError(f"lockstep video ack: for frame {seq}, expected {frame.seq}")
+            raise LinkTimeout(f"no ack for frame {seq} within {self.timeout_s:g} s") from None
+        got, n = unpack_ack(buf, "lockstep video ack")
+        if got != seq & 0xFFFFFFFF:
+            raise ValueError(f"lockstep video ack: for frame {got}, expected {seq}")
         return n
+
+    def exchange(self, frame, t_sent_s: float, radio_bytes: int) -> int:
+        """:meth:`send` then :meth:`wait_ack`."""
+        self.send(frame, t_sent_s, radio_bytes)
+        return self.wait_ack(int(frame.seq))
 
     def close(self) -> None:
         for s in (self._client, self._listener):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import queue
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,13 +108,17 @@ class Perceiver:
         self.flow_att: FlowAttitude | None = None
         self.operator: queue.SimpleQueue = queue.SimpleQueue()   # keyboard thread -> loop
         self._stall = StallInjector.from_env(salt=2)     # a test hook; nothing unless set
+        # Wall seconds waiting for frames (the emulator's share in lockstep) and in the flow.
+        self.timing_s = {"waiting_for_frames": 0.0, "flow": 0.0}
 
     def perceive(self) -> Percept | None:
         """The step's percept; None when a lockstep stream has ended (in lockstep
         a frame always comes: none means the emulator ended it, or hung for minutes)."""
         c = self.client
         self._stall.maybe_stall()
+        t0 = time.perf_counter()
         frame = self.source.read(timeout_s=self.frame_timeout_s)
+        self.timing_s["waiting_for_frames"] += time.perf_counter() - t0
         if frame is None and self.lockstep:
             return None
         now = c.now_s()
@@ -128,7 +133,9 @@ class Perceiver:
                 dq = None if self.flow_att is None else \
                     c.rate_increment_vehicle_s(self.flow_att.t_vehicle_s, t_frame)
                 self.flow_att = flow_attitude(self.flow_att, dq, att[0], t_frame)
+                t0 = time.perf_counter()
                 est = self.pipeline.process(frame.image, t_frame, self.flow_att.q)
+                self.timing_s["flow"] += time.perf_counter() - t0
         try:
             op = self.operator.get_nowait()    # one command a frame; none is ever lost
         except queue.Empty:
