@@ -10,7 +10,12 @@ ground station runs in this process, ``firmware-sim`` in a child.  Reported:
   on the vehicle side from the setpoint's timestamp), in simulated time --
   what the vehicle flies with -- and in wall time;
 * ``peak_rss_mb_groundstation`` / ``peak_rss_mb_emulator``: peak resident
-  memory of each process (``getrusage``; the issue's bound is 300 MB each).
+  memory of each process (``getrusage``; the issue's bound is 300 MB each);
+* ``flight_realtime_factor``: the same without the start-up (both processes
+  importing and loading their kernels), and ``timing_s``: where the best run's
+  wall time went, by process and part (``groundstation sitl``'s summary field:
+  the ground station waiting for frames, in the flow, in the rest; the
+  emulator in world + firmware, camera, links, waiting for the ground station).
 
     python benchmarks/bench_mission.py [--runs 3] [--scenario DIR]
 """
@@ -41,12 +46,18 @@ def main() -> None:
               f"{s['touched_down']}, latency {s.get('latency_sim_ms')} ms sim / "
               f"{s.get('latency_wall_ms')} ms wall", file=sys.stderr)
     factors = sorted(r["sim_time_s"] / r["wall_time_s"] for r in runs)
+    best = max(runs, key=lambda r: r["sim_time_s"] / r["wall_time_s"])
+    flight = sorted(r["sim_time_s"] / r["timing_s"]["flight"] for r in runs)
     kb = 1024.0   # Linux reports ru_maxrss in KiB
     out = {
         "scenario": Path(args.scenario).name,
         "runs": len(runs),
         "realtime_factor": round(factors[-1], 2),
         "realtime_factor_median": round(factors[len(factors) // 2], 2),
+        "flight_realtime_factor": round(flight[-1], 2),
+        "flight_realtime_factor_median": round(flight[len(flight) // 2], 2),
+        "sim_time_s": best["sim_time_s"],
+        "timing_s": best["timing_s"],
         "latency_sim_ms": runs[-1].get("latency_sim_ms"),
         "latency_wall_ms": min(r.get("latency_wall_ms") or 1e9 for r in runs),
         "peak_rss_mb_groundstation": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / kb, 1),

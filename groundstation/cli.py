@@ -33,6 +33,11 @@
         (vehicle, sensors, radio, video, deck, start pose, camera); one Parquet row each,
         resumable; a report (DIR/report.html).  See ``groundstation.sweep``.
 
+    groundstation tune TUNE.toml --out DIR [--trials N] [--scheduler ADDRESS] [--workers N]
+        Optuna searches the flow-law gains, each trial a sweep of the tune file's missions;
+        the study resumes; the best gains (DIR/tuned_gains.toml) are judged against the
+        defaults on held-out seeds (DIR/report.html).  See ``groundstation.tune``.
+
 The flow pipeline and the mission (``groundstation run`` / ``groundstation
 sitl``) come with issues 4 and 5.
 """
@@ -106,6 +111,11 @@ def cmd_run(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .sweep import run
+    return run.main(args)
+
+
+def cmd_tune(args) -> int:
+    from .tune import run
     return run.main(args)
 
 
@@ -232,6 +242,24 @@ def _add_sweep_parser(sub) -> None:
                     help="fly one mission again from its kept folder (DIR/missions/ID)")
     sw.add_argument("--json", action="store_true", help="--replay: one JSON summary line")
     sw.set_defaults(func=cmd_sweep)
+    from .tune import run as tune_run
+    tu = sub.add_parser("tune", help="Optuna searches the flow-law gains over sweeps, on Dask",
+                        description=tune_run.__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    tu.add_argument("tune", metavar="TUNE.toml", help="the tune file (e.g. configs/tune/landing.toml)")
+    tu.add_argument("--out", required=True, metavar="DIR",
+                    help="output folder: the study journal, trial sweeps, tuned_gains.toml, "
+                         "report.html; a rerun into the same folder resumes")
+    tu.add_argument("--trials", type=int, default=None, metavar="N",
+                    help="finished trials to reach (default: the tune file's tune.trials)")
+    tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler instead of a LocalCluster")
+    tu.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="LocalCluster worker processes (default: one per core)")
+    tu.add_argument("--no-held-out", action="store_true",
+                    help="skip the judgement on the held-out seeds")
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tu.set_defaults(func=cmd_tune)
 
 
 def _add_recording_parsers(sub) -> None:

@@ -248,7 +248,10 @@ def plan(spec: SweepSpec, scenario: str, seed: int) -> dict:
         "radio": {k: draws[f"radio.{k}"] for k in ("latency_ms", "byte_loss", "bit_flip")
                   if f"radio.{k}" in draws},
         "draws": draws,
+        "gains": dict(spec.gains),
     }
+    if spec.gains:                # a --gains file, for the sitl command that flies it again
+        files["gains.toml"] = tomlkit.dumps(spec.gains)
     files["mission.json"] = json.dumps(mission, indent=1) + "\n"
     return {"id": mid, "mission": mission, "files": files}
 
@@ -280,3 +283,6 @@ def check(folder: Path) -> None:
     load(folder / "scenario/mission.toml", MissionParams)
     if (folder / "scenario/scene.toml").is_file():
         load_scene(folder / "scenario/scene.toml")
+    if (folder / "gains.toml").is_file():
+        from groundstation.control.flow_control import FlowGains
+        load(folder / "gains.toml", FlowGains)

@@ -14,6 +14,9 @@ of range or a range whose low end is above its high end is a
     [mission]                                    # optional: the same overrides of every scenario's
     hover_s = 5.0                                #   mission.toml (the ground station's mission)
 
+    [gains]                                      # optional: the flow-law gains the ground station
+    landing_k_1_s = 20.0                         #   flies (FlowGains fields; the rest default)
+
     [perturb.vehicle]                            # every perturbation is a range [low, high],
     mass_scale = [0.9, 1.1]                      #   drawn uniformly per mission from its seed
     ...
@@ -36,7 +39,7 @@ import dataclasses
 import hashlib
 import tomllib
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import flowland_configs
@@ -181,6 +184,7 @@ class SweepSpec:
     effects: dict                       # key -> GenericRange or [GenericRange] (vector field)
     wind: dict
     text: str                           # the file as read (its hash names the sweep)
+    gains: dict = field(default_factory=dict)   # [gains]: FlowGains fields the ground station flies
 
     @property
     def digest(self) -> str:
@@ -256,19 +260,20 @@ def _one_range(value, integer: bool, meta: dict, source: str, key: str) -> Gener
     return GenericRange(float(lo), float(hi), integer)
 
 
-def _seeds(raw, source: str) -> tuple[int, ...]:
+def parse_seeds(raw, source: str, key: str = "seeds") -> tuple[int, ...]:
+    """``{start = N, count = M}`` or a list of distinct integers; errors name ``key``."""
     if isinstance(raw, dict):
-        s = from_dict(raw, Seeds, source=source, prefix="seeds.")
+        s = from_dict(raw, Seeds, source=source, prefix=key + ".")
         return tuple(range(s.start, s.start + s.count))
     if isinstance(raw, list) and raw:
         for i, v in enumerate(raw):
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 2**31 - 1:
-                raise ConfigError(source, f"seeds[{i}]", f"expected an integer >= 0, got {v!r}")
+                raise ConfigError(source, f"{key}[{i}]", f"expected an integer >= 0, got {v!r}")
         if len(set(raw)) != len(raw):
-            raise ConfigError(source, "seeds", "a seed is listed twice")
+            raise ConfigError(source, key, "a seed is listed twice")
         return tuple(raw)
-    raise ConfigError(source, "seeds", "expected {start = N, count = M} or a non-empty list of "
-                                       f"integers, got {raw!r}")
+    raise ConfigError(source, key, "expected {start = N, count = M} or a non-empty list of "
+                                   f"integers, got {raw!r}")
 
 
 def _scenario_dir(name: str, base: Path, source: str, key: str) -> Path:
@@ -290,6 +295,15 @@ def _mission_overrides(raw, scenario_dirs, source: str) -> dict:
         except ConfigError as exc:
             raise ConfigError(source, exc.key, f"{exc.problem} (scenario {d.name})") from None
     return dict(raw)
+
+
+def _gains(raw, source: str) -> dict:
+    """The sweep's [gains] table: any FlowGains fields (the rest stay the defaults), checked."""
+    from groundstation.control.flow_control import FlowGains
+    if not isinstance(raw, dict):
+        raise ConfigError(source, "gains", f"expected a table, got {type(raw).__name__}")
+    from_dict(raw, FlowGains, source=source, prefix="gains.")
+    return {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in raw.items()}
 
 
 def _scene_file(name: str, base: Path, source: str, key: str) -> str:
@@ -328,8 +342,9 @@ def loads(text: str, source: str = "<sweep>", base: Path | None = None) -> Sweep
     data = dict(data)
     if "seeds" not in data:
         raise ConfigError(source, "seeds", "missing; expected {start = N, count = M} or a list")
-    seeds = _seeds(data.pop("seeds"), source)
+    seeds = parse_seeds(data.pop("seeds"), source)
     mission_raw = data.pop("mission", {})
+    gains = _gains(data.pop("gains", {}), source)
     perturb_raw = dict(data.get("perturb", {})) if isinstance(data.get("perturb"), dict) else None
     effects_raw = wind_raw = None
     if perturb_raw is not None:
@@ -374,7 +389,7 @@ def loads(text: str, source: str = "<sweep>", base: Path | None = None) -> Sweep
     return SweepSpec(source=source, name=fields.name, scenarios=fields.scenarios, scenario_dirs=dirs,
                      seeds=seeds, max_time_s=fields.max_time_s, timeout_s=fields.timeout_s,
                      mission=mission, perturb=fields.perturb, scene_files=scenes,
-                     effects=effects, wind=wind, text=text)
+                     effects=effects, wind=wind, text=text, gains=gains)
 
 
 def load(path: str | Path) -> SweepSpec:

@@ -50,8 +50,9 @@ def sitl_command(folder: str | Path, mission: dict) -> str:
     """The `groundstation sitl` command of the mission's world and scene (its deck motion,
     start pose, camera): `groundstation sitl` has no flag for the emulator's --config-dir or
     radio, so the perturbed vehicle, sensors, radio and video latency are nominal there."""
+    gains = f" --gains {Path(folder) / 'gains.toml'}" if mission.get("gains") else ""
     return (f"groundstation sitl --scenario {Path(folder) / 'scenario'} --seed {mission['seed']} "
-            f"--lockstep --json --max-time {mission['max_time_s']:g}")
+            f"--lockstep --json --max-time {mission['max_time_s']:g}{gains}")
 
 
 # -- the child: one flight ---------------------------------------------------------
@@ -108,9 +109,15 @@ def fly(folder: Path) -> dict:
     from .apply import emulator_args
     folder = Path(folder).resolve()
     mission = json.loads((folder / "mission.json").read_text())
+    gains = None
+    if mission.get("gains"):
+        from flightmath.params import from_dict
+        from groundstation.control.flow_control import FlowGains
+        gains = from_dict(mission["gains"], FlowGains, source=str(folder / "mission.json"),
+                          prefix="gains.")
     with _Emulators() as emulators:
         try:
-            summary = sitl.run(folder / "scenario", seed=mission["seed"],
+            summary = sitl.run(folder / "scenario", seed=mission["seed"], gains=gains,
                                max_time_s=mission["max_time_s"], lockstep=True,
                                video_latency_ms=mission["video_latency_ms"],
                                extra_emulator_args=emulator_args(folder, mission))
