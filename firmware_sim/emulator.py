@@ -259,6 +259,7 @@ def summary(emu: Emulator, stopped_by: str) -> dict:
     }
     if emu.latency is not None:
         out["latency"] = emu.latency.stats()
+    out["endpoint"] = dict(emu.endpoint.counters)      # MAVLink in: parsed, bad, handled, setpoints
     out.update(emu.pacing.stats())
     return out
 

@@ -124,13 +124,19 @@ class SigningCodec(MAVLink):
         return m
 
     def parse_char(self, c):
-        """pymavlink's ``parse_char``, then the resync: a frame that started with a
-        marker but did not decode (bad CRC, bad flags, unknown id; not a bad
-        signature) gives back all its bytes after the marker, to be scanned again.
+        """pymavlink's ``parse_char``, with the header checked first and the resync
+        after: a frame that started with a marker but did not decode (bad CRC, bad
+        flags, unknown id; not a bad signature) gives back all its bytes after the
+        marker, to be scanned again.
 
         Only public parts of pymavlink are used: ``parse_char``, ``decode``, the
         parse buffer ``buf``/``buf_index`` and BAD_DATA's ``data``/``reason``."""
-        m = super().parse_char(c)
+        self.buf.extend(c)
+        self.total_bytes_received += len(c)
+        bad = self._bad_header()
+        if bad is not None:
+            return bad
+        m = super().parse_char(b"")
         if (m is not None and m.get_type() == "BAD_DATA" and len(m.data) > 1
                 and m.data[0] in (mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2)
                 and "signature" not in str(m.reason)):
@@ -139,6 +145,39 @@ class SigningCodec(MAVLink):
             self.buf = bytearray(m.data[1:]) + self.buf[self.buf_index:]
             self.buf_index = 0
         return m
+
+    def _bad_header(self):
+        """BAD_DATA for a marker whose header cannot be a real frame, decided as soon
+        as the header is in: flags other than signed, an id outside the dialect, or a
+        length beyond that message's payload (MAVLink 2 truncates, never pads).
+
+        Without it a corrupt header -- a lost byte shifts a payload byte into the
+        length, or a lost marker lets one inside a payload start a frame -- makes the
+        parser wait for up to 255 bytes that are no frame before it can fail and
+        resync: on a 57600-baud link carrying 1 kB/s of setpoints that is a quarter
+        of a second in which no setpoint is read, past the vehicle's setpoint
+        timeout.  (The MAVLink C library checks the length at the header too.)"""
+        i, buf = self.buf_index, self.buf
+        n = len(buf) - i
+        if n < 1:
+            return None
+        marker = buf[i]
+        if marker == mavlink.PROTOCOL_MARKER_V2 and n >= mavlink.HEADER_LEN_V2:
+            length, incompat = buf[i + 1], buf[i + 2]
+            msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            if incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                why = f"invalid incompat_flags 0x{incompat:x}"
+            else:
+                why = _length_problem(msgid, length, truncated=True)
+        elif marker == mavlink.PROTOCOL_MARKER_V1 and n >= mavlink.HEADER_LEN_V1:
+            why = _length_problem(buf[i + 5], buf[i + 1], truncated=False)
+        else:
+            return None
+        if why is None:
+            return None
+        self.buf_index += 1                  # drop the marker; scan on from the next byte
+        self.total_receive_errors += 1
+        return mavlink.MAVLink_bad_data(bytearray([marker]), "header: " + why)
 
     def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 (pymavlink's names)
         signing = self.signing
@@ -159,6 +198,17 @@ class SigningCodec(MAVLink):
         signing.stream_timestamps[stream] = timestamp
         signing.timestamp = max(signing.timestamp, timestamp)
         return True
+
+
+def _length_problem(msgid: int, length: int, truncated: bool) -> str | None:
+    """Why a header's (id, payload length) cannot be a frame of the dialect, or None."""
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None:
+        return f"unknown message id {msgid}: not verifiable"
+    size = cls.unpacker.size             # every field, extensions included
+    if length > size or (truncated and length < 1):
+        return f"payload length {length} for {cls.msgname} (at most {size})"
+    return None
 
 
 def make_codec(system_id: int, component_id: int, key: bytes | None = None, *,

@@ -7,15 +7,17 @@ wall-clock fields (``groundstation.sitl.WALL_CLOCK_FIELDS``):
 * warm -- the JIT cache as the rest of the suite left it;
 * cold -- a fresh, empty numba cache for both processes (each compiles all of
   its kernels: ~30 s on this machine), which used to change the run;
-* loaded -- a busy-loop process beside them eating a core;
 * stalled -- random pauses of up to 0.25 s injected into both processes'
   loops (``FLOWLAND_TEST_STALL``), far longer than any frame's work.
 
-Each variant is a different wall-clock history; lockstep hands every byte and
-frame over by count, so none of it may show in the flight.  The cold flight,
-which compiles every kernel of both processes (the dearest variant by far),
-flies one scenario: what a compile does to the wall clock does not depend on
-the deck under the vehicle.
+All of them fly at once, beside a busy-loop process eating a core: every flight
+is loaded, by the loop and by the others, each differently.  (A flight at the
+lowest priority was tried as a fourth history: beside a CI machine's own busy
+process it gets almost no CPU at all and the test takes many minutes.)  Each variant is a different
+wall-clock history; lockstep hands every byte and frame over by count, so none
+of it may show in the flight.  The cold flight, which compiles every kernel of
+both processes (the dearest variant by far), flies one scenario: what a compile
+does to the wall clock does not depend on the deck under the vehicle.
 """
 from __future__ import annotations
 
@@ -57,9 +59,7 @@ VARIANTS = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Every (scenario, variant) flight.  Warm, cold and stalled fly side by side (five
-    flights, loading each other), then the loaded ones with a busy-loop process beside."""
-    out = {}
+    """Every (scenario, variant) flight, all side by side beside a busy loop."""
     jobs = []
     for scenario, seed in CASES:
         for name, env in VARIANTS.items():
@@ -67,26 +67,20 @@ def runs(tmp_path_factory):
                 continue
             tmp = tmp_path_factory.mktemp(f"{scenario}-{name}")
             jobs.append(((scenario, name), scenario, seed, env(tmp), tmp))
-    with ThreadPoolExecutor(len(jobs)) as pool:
-        futures = {key: pool.submit(_fly, sc, seed, env, tmp) for key, sc, seed, env, tmp in jobs}
-        out.update({key: f.result() for key, f in futures.items()})
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
-        with ThreadPoolExecutor(len(CASES)) as pool:
-            futures = {(sc, "loaded"): pool.submit(_fly, sc, seed, {},
-                                                    tmp_path_factory.mktemp(f"{sc}-loaded"))
-                       for sc, seed in CASES}
-            out.update({key: f.result() for key, f in futures.items()})
+        with ThreadPoolExecutor(len(jobs)) as pool:
+            futures = {key: pool.submit(_fly, sc, seed, env, tmp) for key, sc, seed, env, tmp in jobs}
+            return {key: f.result() for key, f in futures.items()}
     finally:
         hog.kill()
         hog.wait()
-    return out
 
 
 @pytest.mark.parametrize("scenario,seed", CASES)
 def test_every_wall_clock_history_flies_one_run(runs, scenario, seed):
     mine = {variant: summary for (sc, variant), summary in runs.items() if sc == scenario}
-    assert set(mine) == {"warm", "stalled", "loaded"} | ({"cold"} if scenario == COLD_CASE else set())
+    assert set(mine) == {"warm", "stalled"} | ({"cold"} if scenario == COLD_CASE else set())
     if "cold" in mine:
         assert mine["cold"]["jit_compiles_after_ready"] == {"emulator": 0, "groundstation": 0}
     reference = _comparable(mine["warm"])

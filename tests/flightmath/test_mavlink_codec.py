@@ -159,3 +159,62 @@ def test_key_file_formats():
     assert key_from_file_contents(b"test passphrase\n") == KEY
     with pytest.raises(ValueError, match="empty key file"):
         key_from_file_contents(b"  \n", "k.txt")
+
+
+def test_a_corrupt_header_is_refused_at_once_not_after_its_claimed_length():
+    """A header claiming 240 bytes of an id the dialect lacks (or more bytes than its
+    message has) is refused when its 10 header bytes are in: the packet behind it is
+    read at once, not after 240 more bytes have come (0.2 s of setpoints here)."""
+    tx = make_codec(255, 190)
+    sp = tx.encode(mavlink.MAVLink_set_attitude_target_message(5, 1, 1, 0b111, [1, 0, 0, 0],
+                                                               0, 0, 0, 0.45))
+    for header in (b"\xfd\xf0\x00\x00\x07\x01\x01\xee\xee\x00",     # unknown id, 240 B
+                   b"\xfd\xf0\x00\x00\x07\x01\x01\x52\x00\x00",     # SET_ATTITUDE_TARGET, 240 B > 39
+                   b"\xfd\x05\x40\x00\x07\x01\x01\x00\x00\x00"):    # incompatible flag 0x40
+        rx = make_codec(1, 1)
+        got = rx.parse_buffer(header + sp) or []
+        assert [m.get_type() for m in got if m.get_type() != "BAD_DATA"] == ["SET_ATTITUDE_TARGET"], header
+        assert got[0].get_type() == "BAD_DATA" and got[0].reason.startswith("header:")
+    stock = MAVLink(None, srcSystem=1, srcComponent=1)       # the stock parser waits
+    stock.robust_parsing = True
+    assert not [m for m in stock.parse_buffer(b"\xfd\xf0\x00\x00\x07\x01\x01\xee\xee\x00" + sp) or []
+                if m.get_type() != "BAD_DATA"]
+
+
+def test_one_lost_byte_never_holds_the_setpoints_past_the_vehicle_timeout():
+    """A ground station's stream in flight (setpoints at 25 Hz, heartbeat and TIMESYNC
+    at 1 Hz: 1.3 kB/s) at 57600 baud, one byte lost at a random place, fed to the parser tick by tick
+    (10 ms): the longest wait between two setpoints read stays under the firmware's
+    0.2 s setpoint timeout in every trial (before the header check: 3 % of trials
+    went past it, measured on a recorded flight's stream)."""
+    import numpy as np
+    tx = make_codec(255, 190)
+    packets = []
+    for k in range(120):
+        packets.append((0.04 * k, tx.encode(mavlink.MAVLink_set_attitude_target_message(
+            40 * k, 1, 1, 0b111, [0.999, 0.01, -0.02, 0.03], 0, 0, 0, 0.47))))
+        if k % 25 == 0:
+            packets.append((0.04 * k, tx.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))))
+            packets.append((0.04 * k, tx.encode(mavlink.MAVLink_timesync_message(0, 123456789 * k))))
+    times, data, t = [], bytearray(), 0.0
+    for start, pkt in packets:
+        t = max(t, start)
+        for b in pkt:
+            times.append(t)
+            data.append(b)
+            t += 10 / 57600
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for _ in range(150):
+        i = int(rng.integers(len(data) // 4, 3 * len(data) // 4))
+        d, tt = data[:i] + data[i + 1:], times[:i] + times[i + 1:]
+        rx, read_at, k = make_codec(1, 1), [], 0
+        for tick in np.arange(0.01, tt[-1] + 0.02, 0.01):
+            j = k
+            while j < len(d) and tt[j] <= tick:
+                j += 1
+            read_at += [tick for m in rx.parse_buffer(bytes(d[k:j])) or []
+                        if m.get_type() == "SET_ATTITUDE_TARGET"]
+            k = j
+        worst = max(worst, float(np.max(np.diff(read_at))))
+    assert worst < 0.2, worst
