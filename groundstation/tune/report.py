@@ -20,46 +20,44 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
-def _history(metrics: list[dict], path: Path) -> Path:
+def _axes():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    n = [m["trial"] for m in metrics]
-    v = np.array([m["objective"] for m in metrics])
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(n, v, "o", ms=4, label="trial")
-    ax.step(n, np.minimum.accumulate(v), where="post", label="best so far")
-    ax.set_xlabel("trial")
-    ax.set_ylabel("objective (p95 touchdown m/s + drift)")
+    return plt.subplots(figsize=(7, 3.5))
+
+
+def _save(fig, ax, path: Path, xlabel: str, ylabel: str) -> Path:
+    import matplotlib.pyplot as plt
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _history(metrics: list[dict], path: Path) -> Path:
+    n = [m["trial"] for m in metrics]
+    v = np.array([m["objective"] for m in metrics])
+    fig, ax = _axes()
+    ax.plot(n, v, "o", ms=4, label="trial")
+    ax.step(n, np.minimum.accumulate(v), where="post", label="best so far")
+    return _save(fig, ax, path, "trial", "objective (p95 touchdown m/s + drift)")
 
 
 def _held_out_cdf(held: dict, path: Path, failure_speed: float) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from groundstation.sweep.rows import read_rows
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    from .objective import speeds
+    fig, ax = _axes()
     for name, res in held.items():
-        rows = read_rows(Path(res["folder"]))
-        s = np.sort([r["touchdown_rel_speed_m_s"] if r.get("status") == "ok" and r.get("touched_down")
-                     and r.get("touchdown_rel_speed_m_s") is not None else failure_speed
-                     for r in rows])
+        s = np.sort(speeds(read_rows(Path(res["folder"])), failure_speed)[0])
         ax.step(s, np.arange(1, len(s) + 1) / len(s), where="post",
                 label=f"{name}: p95 {res['p95_touchdown_m_s']:.3f} m/s, {res['failures']} failed")
-    ax.set_xlabel(f"touchdown speed relative to the deck (m/s; a failure counts {failure_speed:g})")
-    ax.set_ylabel("fraction of held-out missions")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, f"touchdown speed relative to the deck (m/s; a failure counts "
+                 f"{failure_speed:g})", "fraction of held-out missions")
 
 
 def build_report(out: Path, study, result: dict) -> Path:
