@@ -11,6 +11,8 @@ import numpy as np
 
 from flightmath import atomic_file
 
+from .trials import trial_metrics
+
 TOP_SHOWN = 10
 
 
@@ -60,16 +62,13 @@ def _held_out_cdf(held: dict, path: Path, failure_speed: float) -> Path:
                  f"{failure_speed:g})", "fraction of held-out missions")
 
 
-def build_report(out: Path, study, result: dict) -> Path:
-    from .run import trial_metrics
+def build_report(out: Path, result: dict, failure_speed_m_s: float) -> Path:
     out = Path(out)
     metrics = trial_metrics(out)
     figures = [_history(metrics, out / "history.png")] if metrics else []
     held = result.get("held_out")
     if held:
-        import tomllib
-        failure = tomllib.loads((out / "tune.toml").read_text())["tune"].get("failure_speed_m_s", 1.0)
-        figures.append(_held_out_cdf(held, out / "held_out.png", failure))
+        figures.append(_held_out_cdf(held, out / "held_out.png", failure_speed_m_s))
     top = sorted(metrics, key=lambda m: m["objective"])[:TOP_SHOWN]
     names = sorted({k for m in top for k in m["values"]})
     parts = [

@@ -30,6 +30,7 @@ from flightmath import atomic_file
 
 from . import spec as spec_mod
 from .objective import metrics
+from .trials import trial_folder, trial_metrics, write_metrics  # noqa: F401  (trial_metrics re-exported)
 
 
 def _claim_folder(out: Path, tune: spec_mod.TuneSpec) -> None:
@@ -42,7 +43,7 @@ def _claim_folder(out: Path, tune: spec_mod.TuneSpec) -> None:
         atomic_file.write_text(kept, tune.text)
 
 
-def _study(out: Path, tune: spec_mod.TuneSpec, n_told: int | None = None):
+def _study(out: Path, tune: spec_mod.TuneSpec):
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -75,17 +76,11 @@ def _fly(sweep, folder: Path, scheduler: str) -> dict:
 
 def _evaluate(tune, study, trial_number: int, values: dict, out: Path, scheduler: str) -> dict:
     gains = tune.gains_of(values)
-    folder = out / "trials" / f"{trial_number:04d}"
-    rows = _fly(tune.sweep(gains), folder, scheduler)
+    rows = _fly(tune.sweep(gains), trial_folder(out, trial_number), scheduler)
     m = {**score(tune, rows), "trial": trial_number, "values": values, "gains": gains}
-    atomic_file.write_text(folder / "metrics.json", json.dumps(m, indent=1) + "\n")
+    write_metrics(out, m)
     study.tell(trial_number, m["objective"])
     return m
-
-
-def trial_metrics(out: Path) -> list[dict]:
-    """Every scored trial's metrics (trials/NNNN/metrics.json), by trial number."""
-    return [json.loads(p.read_text()) for p in sorted((Path(out) / "trials").glob("*/metrics.json"))]
 
 
 def _cluster(scheduler: str | None, workers: int | None):
@@ -146,7 +141,7 @@ def run_tune(tune_file, out: str | Path, scheduler: str | None = None, workers: 
     result["wall_s"] = round(time.monotonic() - start, 1)
     atomic_file.write_text(out / "result.json", json.dumps(result, indent=1, default=str) + "\n")
     from .report import build_report
-    result["report"] = str(build_report(out, study, result))
+    result["report"] = str(build_report(out, result, tune.fields.failure_speed_m_s))
     return result
 
 
