@@ -6,7 +6,8 @@ input ``u = T R e3`` (thrust along body z, which points down at hover, so
 flow ``w = (v - v_t)/d`` (NED, 1/s).
 
 Hover (4.29):   ``u = kP w + kI int(w) dt + m g e3``
-Landing (4.30): x, y as hover; ``u_z = m k (w_z - w*) + m g``.
+Landing (4.30): x, y as hover; ``u_z = m k (w_z - w*) + m g``, plus a slow
+integral on the descent-rate error (see :func:`landing`: not the thesis's).
 
 Sign check.  Drifting north, ``w_x > 0``; ``u_x > 0`` then gives
 ``v_x' = -u_x/m < 0``: it brakes.  Descending, ``w_z = v_z/d > 0``;
@@ -62,6 +63,10 @@ class FlowGains:
     landing_w_star_1_s: float = spec(0.1, gt=0.0, le=5.0, unit="1/s", doc="w* of (4.30)")
     landing_pole_1_s: float = spec(2.5, ge=0.0, le=100.0, unit="1/s",
                                    doc="gain schedule: k(h) = min(k, pole * h); 0 disables")
+    landing_ki_1_s2: float = spec(1.0, ge=0.0, le=100.0, unit="1/s^2",
+                                  doc="integral on the descent-rate error h (w_z - w*); 0: (4.30) as printed")
+    landing_integral_limit: float = spec(0.1, ge=0.0, le=1.0,
+                                         doc="bound on the landing integral's thrust, a fraction of m g")
     schedule_height_m: float = spec(1.0, ge=0.0, le=100.0, unit="m",
                                     doc="hover gains times min(1, h / this); 0 disables")
     climb_rate_m_s: float = spec(0.4, gt=0.0, le=3.0, unit="m/s", doc="take-off climb rate")
@@ -71,11 +76,12 @@ class FlowGains:
 
 # Thesis 5.2.3, as flown on the APM vehicle; unstable in this loop (module docstring).
 THESIS_GAINS = FlowGains(kp_n_s=(3.4, 3.4, 27.0), ki_n=(35.0, 35.0, 100.0), landing_k_1_s=32.0,
-                         landing_pole_1_s=0.0, schedule_height_m=0.0)
+                         landing_pole_1_s=0.0, schedule_height_m=0.0, landing_ki_1_s2=0.0)
 
 
 class FlowControlState(NamedTuple):
     integral: np.ndarray = np.zeros(3)   # int w dt, per axis (s * 1/s = dimensionless)
+    landing_m: float = 0.0               # int h (w_z - w*) dt in LAND (m): the descent-rate error
 
 
 def _integrate(state: FlowControlState, w, dt, gains: FlowGains, frozen) -> np.ndarray:
@@ -128,12 +134,32 @@ def landing(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: Fl
             saturated=(False, False, False), height_m: float = math.nan
             ) -> tuple[np.ndarray, FlowControlState]:
     """(4.30): x, y as hover; z tracks the divergence ``w*``, with ``k`` from
-    :func:`scheduled_landing_gain` at ``height_m`` (NaN: the fixed ``k``)."""
+    :func:`scheduled_landing_gain` at ``height_m`` (NaN: the fixed ``k``), plus
+    ``m ki int h (w_z - w*) dt``.
+
+    Why the integral.  The link sends thrust as a fraction of the model's maximum, so a
+    vehicle with a thrust-to-weight ratio ``(1 + e)`` times the model's gets ``(1 + e)``
+    times the newtons asked, and (4.30) as printed, P-only about ``m g``, settles where
+    ``k(h) (w_z - w*) = -e g / (1 + e)``: with ``k(h) = pole h`` and ``w_z = 0`` a hover at
+    ``h = e g / ((1 + e) pole w*)`` -- 0.39 m for ``e`` = 1 %, the landing that never ends
+    which the robustness sweep found whenever ``T/W > 1.01``.  ``h (w_z - w*)`` is the
+    descent-rate error relative to the deck (m/s), and with the scheduled gain the
+    vertical loop is ``m pole`` on it; the integral makes it a PI, ``s^2 + pole s + ki``
+    (roots -0.5 and -2 1/s with the defaults), that takes out a thrust error in ~2 s and
+    leaves the response to a deck's heave (1-2 rad/s) nearly as it was (on a point mass
+    over land_sine's deck: 0.118 m/s relative at 0.15 m instead of 0.110;
+    tests/groundstation/test_landing_thrust_error.py).  It integrates only with a sonar height, stops while the thrust is clamped,
+    and is bounded to ``landing_integral_limit`` of ``m g``."""
     u, new = hover(state, w_ned, dt, mass_kg, gains, saturated, height_m)
     k = scheduled_landing_gain(gains, height_m)
-    u[2] = mass_kg * k * (float(w_ned[2]) - gains.landing_w_star_1_s) + mass_kg * GRAVITY_M_S2
-    # The z integral plays no part in landing; keep it from carrying over.
-    return u, FlowControlState(np.array([new.integral[0], new.integral[1], 0.0]))
+    err = float(w_ned[2]) - gains.landing_w_star_1_s
+    acc = state.landing_m
+    if gains.landing_ki_1_s2 > 0.0 and math.isfinite(height_m) and not saturated[2]:
+        bound = gains.landing_integral_limit * GRAVITY_M_S2 / gains.landing_ki_1_s2
+        acc = min(max(acc + max(height_m, 0.05) * err * dt, -bound), bound)
+    u[2] = mass_kg * k * err + mass_kg * gains.landing_ki_1_s2 * acc + mass_kg * GRAVITY_M_S2
+    # The hover's z integral plays no part in landing; keep it from carrying over.
+    return u, FlowControlState(np.array([new.integral[0], new.integral[1], 0.0]), acc)
 
 
 def climb(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
