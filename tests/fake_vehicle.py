@@ -80,6 +80,8 @@ class ScriptedVehicle:
         self.received: list = []
         self._replies: list = []
         self.sent = 0
+        self.ack_commands = False      # answer the commands it obeys with COMMAND_ACK
+        self.lose_mode_commands = 0    # the next N DO_SET_MODE are lost on the radio
 
     def t_vehicle_s(self) -> float:
         return self.clock() + self.OFFSET_S
@@ -88,9 +90,17 @@ class ScriptedVehicle:
         if msg.get_type() != "COMMAND_LONG":
             return
         if msg.command == M.MAV_CMD_DO_SET_MODE:
+            if self.lose_mode_commands > 0:
+                self.lose_mode_commands -= 1
+                return
             self.mode = mavutil.mode_mapping_acm[int(msg.param2)]
         elif msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = msg.param1 == 1.0
+        else:
+            return
+        if self.ack_commands:
+            self._replies.append(M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_ACCEPTED,
+                                                               0, 0, msg.get_srcSystem(), 0))
 
     def take(self) -> list:
         """Read and obey what the ground station has sent so far; the TIMESYNC

@@ -3,7 +3,8 @@
 Commands go out without waiting for their COMMAND_ACK (a 25 Hz loop cannot
 stall a second on a lost packet): the keep-up repeats what the vehicle has
 not done yet -- the telemetry streams until attitude and sonar flow (e.g.
-after a vehicle reboot), the mode until its heartbeat shows it; in lockstep,
+after a vehicle reboot), the mode until its heartbeat shows it (sooner when its
+COMMAND_ACK is overdue); in lockstep,
 the client's heartbeat and TIMESYNC (it has no ticker thread there).
 The order is fixed: the mission's commands, the keep-up, the flight actions
 (a lockstep run is the same run only if the same bytes go out in the same order).
@@ -18,6 +19,7 @@ from .. import mission as ms
 from .control import Arm, Control, Disarm, SetMode, Setpoint, ThrottleOverride
 
 MODE_RESEND_S = 0.5       # a mode the heartbeat does not show yet goes out again
+MODE_ACK_WAIT_S = 0.2     # and sooner when no COMMAND_ACK answered it: the command was lost
 DISARM_RESEND_S = 0.5     # at most one forced disarm this often
 STREAMS_RESEND_S = 2.0    # stale attitude or sonar: ask for the streams again
 
@@ -27,6 +29,7 @@ class Actuator:
         self.client, self.mission, self.lockstep = client, mission, lockstep
         self.want_mode: str | None = None
         self._mode_sent_s = -math.inf
+        self._mode_acks = 0               # DO_SET_MODE acks seen when the mode last went out
         self._disarm_sent_s = -math.inf
         self._streams_sent_s = -math.inf
         self._handlers = {SetMode: self._set_mode, Arm: self._arm, Disarm: self._disarm,
@@ -46,7 +49,11 @@ class Actuator:
 
     def _set_mode(self, a: SetMode, now: float) -> None:
         self.want_mode = a.mode
-        self.client.set_mode(a.mode, wait=False)
+        self._send_mode(now)
+
+    def _send_mode(self, now: float) -> None:
+        self._mode_acks = self.client.acks(mavlink.MAV_CMD_DO_SET_MODE)[0]
+        self.client.set_mode(self.want_mode, wait=False)
         self._mode_sent_s = now
 
     def _arm(self, a: Arm, now: float) -> None:
@@ -80,6 +87,11 @@ class Actuator:
         if self.want_mode is not None:
             if st.mode_name == self.want_mode and st.t_host_s >= self._mode_sent_s:
                 self.want_mode = None   # done: never fight a safety pilot's mode switch later
-            elif now - self._mode_sent_s >= MODE_RESEND_S:
-                c.set_mode(self.want_mode, wait=False)
-                self._mode_sent_s = now
+                return
+            # The flow law's setpoints are ignored until the vehicle is in the mode: a lost
+            # command is sent again as soon as its ack is overdue (the radio's round trip is
+            # ~0.1 s), not only when the 1 Hz heartbeat still shows the old mode.
+            unanswered = c.acks(mavlink.MAV_CMD_DO_SET_MODE)[0] == self._mode_acks
+            waited = now - self._mode_sent_s
+            if waited >= MODE_RESEND_S or (unanswered and waited >= MODE_ACK_WAIT_S):
+                self._send_mode(now)

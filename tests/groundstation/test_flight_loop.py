@@ -190,3 +190,37 @@ def test_operator_commands_reach_the_mission(rig):
     rig.loop.request("abort")
     rig.step()
     assert rig.loop.state.phase == Phase.ABORT and rig.vehicle_side.mode == "LAND"
+
+
+def _guided_sends(rig, frames: int):
+    """(host time, DO_SET_MODE GUIDED_NOGPS received so far) after each of ``frames`` frames."""
+    out = []
+    for _ in range(frames):
+        rig.step()
+        out.append((rig.clock.t, sum(1 for m in rig.vehicle_side.received if m.get_type() ==
+                                     "COMMAND_LONG" and m.command == 176 and m.param2 == 20.0)))
+    return out
+
+
+def test_a_lost_mode_command_goes_out_again_once_its_ack_is_overdue(rig):
+    """The flow law's setpoints are ignored until the vehicle is in GUIDED_NOGPS, so a lost
+    DO_SET_MODE costs until its resend: 0.2 s (its ack overdue), not the 0.5 s of waiting
+    for the heartbeat.  Answered, it goes out no more."""
+    from groundstation.flight.act import MODE_ACK_WAIT_S
+    rig.vehicle_side.ack_commands = True
+    _until(rig, Phase.TAKEOFF)
+    rig.vehicle_side.lose_mode_commands = 1        # CLIMB's GUIDED_NOGPS is lost
+    rig.vehicle_side.sonar_m = 0.5
+    sends = _guided_sends(rig, 25)
+    times = [t for (t, n), (_, prev) in zip(sends, [(None, 0)] + sends[:-1]) if n > prev]
+    assert rig.vehicle_side.mode == "GUIDED_NOGPS"
+    assert len(times) == 2 and sends[-1][1] == 2
+    assert MODE_ACK_WAIT_S <= times[1] - times[0] <= MODE_ACK_WAIT_S + FRAME_S + 1e-9
+
+
+def test_an_answered_mode_command_is_not_repeated(rig):
+    rig.vehicle_side.ack_commands = True
+    _until(rig, Phase.TAKEOFF)
+    rig.vehicle_side.sonar_m = 0.5
+    sends = _guided_sends(rig, 25)
+    assert rig.vehicle_side.mode == "GUIDED_NOGPS" and sends[-1][1] == 1
