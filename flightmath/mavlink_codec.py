@@ -130,7 +130,8 @@ class SigningCodec(MAVLink):
         marker, to be scanned again.
 
         Only public parts of pymavlink are used: ``parse_char``, ``decode``, the
-        parse buffer ``buf``/``buf_index`` and BAD_DATA's ``data``/``reason``."""
+        parse buffer ``buf``/``buf_index``, the ``total_*`` counters it keeps and
+        BAD_DATA's ``data``/``reason``."""
         self.buf.extend(c)
         self.total_bytes_received += len(c)
         bad = self._bad_header()

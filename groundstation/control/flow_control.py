@@ -48,6 +48,7 @@ from flightmath.params import spec
 from flightmath.vehicle import GRAVITY_M_S2
 
 E3 = np.array([0.0, 0.0, 1.0])
+MIN_HEIGHT_M = 0.05   # the schedules and the landing integral treat a lower sonar height as this
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ def height_scale(gains: FlowGains, height_m: float) -> float:
     1 (no scheduling) when disabled or the height is unknown."""
     if gains.schedule_height_m <= 0.0 or not math.isfinite(height_m):
         return 1.0
-    return min(1.0, max(height_m, 0.05) / gains.schedule_height_m)
+    return min(1.0, max(height_m, MIN_HEIGHT_M) / gains.schedule_height_m)
 
 
 def hover(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
@@ -127,7 +128,7 @@ def scheduled_landing_gain(gains: FlowGains, height_m: float) -> float:
     """
     if gains.landing_pole_1_s <= 0.0 or not math.isfinite(height_m):
         return gains.landing_k_1_s
-    return min(gains.landing_k_1_s, gains.landing_pole_1_s * max(height_m, 0.05))
+    return min(gains.landing_k_1_s, gains.landing_pole_1_s * max(height_m, MIN_HEIGHT_M))
 
 
 def landing(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: FlowGains,
@@ -148,15 +149,16 @@ def landing(state: FlowControlState, w_ned, dt: float, mass_kg: float, gains: Fl
     (roots -0.5 and -2 1/s with the defaults), that takes out a thrust error in ~2 s and
     leaves the response to a deck's heave (1-2 rad/s) nearly as it was (on a point mass
     over land_sine's deck: 0.118 m/s relative at 0.15 m instead of 0.110;
-    tests/groundstation/test_landing_thrust_error.py).  It integrates only with a sonar height, stops while the thrust is clamped,
-    and is bounded to ``landing_integral_limit`` of ``m g``."""
+    tests/groundstation/test_landing_thrust_error.py).  It integrates only with a sonar
+    height, stops while the thrust is clamped, and is bounded to
+    ``landing_integral_limit`` of ``m g``."""
     u, new = hover(state, w_ned, dt, mass_kg, gains, saturated, height_m)
     k = scheduled_landing_gain(gains, height_m)
     err = float(w_ned[2]) - gains.landing_w_star_1_s
     acc = state.landing_m
     if gains.landing_ki_1_s2 > 0.0 and math.isfinite(height_m) and not saturated[2]:
         bound = gains.landing_integral_limit * GRAVITY_M_S2 / gains.landing_ki_1_s2
-        acc = min(max(acc + max(height_m, 0.05) * err * dt, -bound), bound)
+        acc = min(max(acc + max(height_m, MIN_HEIGHT_M) * err * dt, -bound), bound)
     u[2] = mass_kg * k * err + mass_kg * gains.landing_ki_1_s2 * acc + mass_kg * GRAVITY_M_S2
     # The hover's z integral plays no part in landing; keep it from carrying over.
     return u, FlowControlState(np.array([new.integral[0], new.integral[1], 0.0]), acc)

@@ -52,7 +52,7 @@ class Actuator:
         self._send_mode(now)
 
     def _send_mode(self, now: float) -> None:
-        self._mode_acks = self.client.acks(mavlink.MAV_CMD_DO_SET_MODE)[0]
+        self._mode_acks = self.client.ack_count(mavlink.MAV_CMD_DO_SET_MODE)
         self.client.set_mode(self.want_mode, wait=False)
         self._mode_sent_s = now
 
@@ -91,7 +91,7 @@ class Actuator:
             # The flow law's setpoints are ignored until the vehicle is in the mode: a lost
             # command is sent again as soon as its ack is overdue (the radio's round trip is
             # ~0.1 s), not only when the 1 Hz heartbeat still shows the old mode.
-            unanswered = c.acks(mavlink.MAV_CMD_DO_SET_MODE)[0] == self._mode_acks
+            unanswered = c.ack_count(mavlink.MAV_CMD_DO_SET_MODE) == self._mode_acks
             waited = now - self._mode_sent_s
             if waited >= MODE_RESEND_S or (unanswered and waited >= MODE_ACK_WAIT_S):
                 self._send_mode(now)

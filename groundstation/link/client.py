@@ -362,11 +362,11 @@ class VehicleClient:
                                  [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number],
                                  timeout_s=timeout_s, retries=retries, wait=wait)
 
-    def acks(self, command: int) -> tuple[int, int | None]:
-        """``(how many COMMAND_ACKs of this command have come, the last one's MAV_RESULT)``:
-        for a caller that sent with ``wait=False`` and watches for the answer."""
+    def ack_count(self, command: int) -> int:
+        """How many COMMAND_ACKs of this command have come: for a caller that sent with
+        ``wait=False`` and watches for the answer."""
         with self._cond:
-            return self._ack_serial.get(command, 0), self._ack_result.get(command)
+            return self._ack_serial.get(command, 0)
 
     def request_message_interval(self, msg: int | str, hz: float, *, timeout_s: float = 1.0,
                                  retries: int = 3, wait: bool = True) -> int | None:

@@ -3,8 +3,8 @@ model says (a thrust-to-weight error: battery, propellers, payload), on a vertic
 mass through the real control stage (``flight.control.flow_setpoint``, the setpoint's
 thrust and attitude): P-only as printed it hangs at the closed-form height
 ``e g / ((1 + e) pole w*)``; with the descent-rate integral it lands at ``w*``."""
-import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,18 +14,13 @@ from flightmath.params import load
 from flightmath.quaternion import rotate
 from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 from groundstation import mission as ms
-from groundstation.control.flow_control import FlowGains
+from groundstation.control.flow_control import FlowControlState, FlowGains, landing
 from groundstation.flight.control import ControlContext, ControlState, flow_setpoint
 
 VEHICLE = load(flowland_configs.path("vehicle.toml"), Vehicle)
 M, G = VEHICLE.mass_kg, GRAVITY_M_S2
 DT = 0.04                                # 25 Hz frames
 P_ONLY = FlowGains(landing_ki_1_s2=0.0)  # (4.30) as printed
-
-
-class _Est:                               # the flow estimate flow_setpoint reads
-    def __init__(self, t_s, w_ned):
-        self.t_s, self.w_ned = t_s, w_ned
 
 
 def _land(excess, gains=FlowGains(), t_end=40.0, h0=1.0, deck=lambda t: (0.0, 0.0)):
@@ -43,7 +38,7 @@ def _land(excess, gains=FlowGains(), t_end=40.0, h0=1.0, deck=lambda t: (0.0, 0.
         if h <= 0.0:
             break
         w = np.array([0.0, 0.0, (vz + deck_rate) / h])    # NED: the deck rises at deck_rate
-        state, _, sp = flow_setpoint(state, _Est(t, w), h, ctx)
+        state, _, sp = flow_setpoint(state, SimpleNamespace(t_s=t, w_ned=w), h, ctx)
         a = G - (1.0 + excess) * sp.thrust_n * rotate(sp.q, np.array([0.0, 0.0, 1.0]))[2] / M
         z, vz = z + vz * DT + 0.5 * a * DT * DT, vz + a * DT
         t += DT
@@ -80,7 +75,6 @@ def test_with_the_integral_it_descends_at_the_divergence_target(excess, heights,
 
 
 def test_the_integral_is_bounded_and_frozen_while_the_thrust_is_clamped():
-    from groundstation.control.flow_control import FlowControlState, landing
     g = FlowGains()
     bound = g.landing_integral_limit * G / g.landing_ki_1_s2
     s = FlowControlState(np.zeros(3))
