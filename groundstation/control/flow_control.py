@@ -22,7 +22,8 @@ stage reports that axis saturated, and its contribution is bounded.
 Gains.  The thesis's flight gains (5.2.3: kP = (3.4, 3.4, 27) N s, kI = (35,
 35, 100) N, k = 32) are :data:`THESIS_GAINS`.  In this loop -- 25 Hz frames,
 ~60-100 ms from exposure to the setpoint on the vehicle, an attitude loop
-(4.10) whose dominant pole with Gamma = 0.8, alpha = 4.2 is at ~2.7 rad/s, and
+(4.10) whose dominant pole is at ~2.7 rad/s with the thesis's Gamma = 0.8,
+alpha = 4.2 (complex, 12.5 rad/s, with the firmware's default Gamma = 0.3), and
 rotors with a 40 ms lag -- they have no stability margin: the z loop's
 crossover is kP_z/(m h) = 22 rad/s at 1 m (phase margin -20 to -60 deg), and
 the x-y integral (kI/m = 28 s^-2 per metre of height) sits above the

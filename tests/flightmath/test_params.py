@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from firmware_sim import configs
+from firmware_sim.firmware.attitude import THESIS_FLIGHT_GAINS, AttitudeGains
 from flightmath.params import ConfigError, load
 from flightmath.vehicle import Vehicle
 
@@ -16,7 +17,10 @@ def test_shipped_configs_load_with_thesis_values():
     assert v.mass_kg == 1.23 and v.airframe.arm_length_m == 0.27
     assert v.rotors.thrust_coeff == 9.408e-6 and v.rotors.torque_coeff == 3.76e-7
     fw = configs.load_firmware()
-    assert fw.attitude.gamma_n_m_s == (0.8, 0.8, 0.1) and fw.attitude.alpha_n_m == 4.2
+    # The thesis's flight gains (4.11) lack margin on the assumed inertia: the defaults are
+    # chosen in test_attitude_margin.py; they must be what the shipped file holds.
+    assert fw.attitude == AttitudeGains()
+    assert THESIS_FLIGHT_GAINS.gamma_n_m_s == (0.8, 0.8, 0.1) and THESIS_FLIGHT_GAINS.alpha_n_m == 4.2
     assert fw.observer.conditioned.k3 == fw.observer.conditioned.k1 / 32
     configs.load_sensors()
     configs.load_world()
