@@ -52,6 +52,8 @@ used ("mode", "land", ...).
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, replace
 from enum import Enum, StrEnum
 
@@ -112,12 +114,19 @@ class MissionParams:
                                       doc="invalid this long: hold on the sonar (the vehicle's "
                                           "own setpoint timeout is 0.2 s)")
     invalid_flow_land_s: float = spec(3.0, gt=0.0, le=60.0, unit="s")
-    land_blind_height_m: float = spec(0.35, ge=0.0, le=2.0, unit="m",
+    land_blind_height_m: float = spec(0.7, ge=0.0, le=2.0, unit="m",
                                       doc="LAND below this sonar height: invalid flow is "
-                                          "bridged (the last flow rescaled by the sonar) for "
-                                          "up to land_blind_max_s, not a HOLD: this close the "
-                                          "camera may lose the deck (blur, magnification)")
-    land_blind_max_s: float = spec(1.5, ge=0.0, le=10.0, unit="s")
+                                          "bridged (flight/control.py's bridge) for up to "
+                                          "land_blind_max_s, or land_sonar_max_s while the "
+                                          "sonar's rate is known, not a HOLD: this close the "
+                                          "camera may lose the deck (blur, magnification, a "
+                                          "floor tile filling the view)")
+    land_blind_max_s: float = spec(1.5, ge=0.0, le=10.0, unit="s",
+                                   doc="the bridge on the last flow rescaled by the sonar")
+    land_sonar_max_s: float = spec(15.0, ge=0.0, le=60.0, unit="s",
+                                   doc="the bridge with the vertical flow measured by the "
+                                       "sonar's rate (the lateral decays to none): from "
+                                       "0.7 m at w* = 0.1 1/s the deck is ~15 s away")
     resume_valid_frames: int = spec(1, ge=1, le=100,
                                     doc="valid flow frames in a row before HOLD hands back to the "
                                         "flow law; more stops flow valid one frame in two from "
@@ -166,6 +175,7 @@ class Observation:
     sonar_age_s: float = float("inf")
     sonar_m: float = float("nan")
     sonar_t_s: float | None = None     # the reading's vehicle time (tells new readings apart)
+    sonar_rate_m_s: float = float("nan")   # the range's rate (m/s), NaN when not known
     w_z: float | None = None           # this frame's flow divergence (when valid)
     synced: bool = False
     flow_valid: bool = False
@@ -331,8 +341,9 @@ def _step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Miss
             since = state.invalid_since_s if state.invalid_since_s is not None else t
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
                 return replace(state, invalid_since_s=since), cmds
+            blind_s = p.land_sonar_max_s if math.isfinite(obs.sonar_rate_m_s) else p.land_blind_max_s
             if (ph == Phase.LAND and obs.sonar_m < p.land_blind_height_m
-                    and t - since < p.land_blind_max_s):   # the last metres: descend on
+                    and t - since < blind_s):               # the last metres: descend on
                 return replace(state, invalid_since_s=since), cmds
             return (_go(state, Phase.HOLD, t, "flow invalid: level on the sonar", resume=ph,
                         invalid_since_s=since, valid_run=0),

@@ -98,14 +98,17 @@ class BridgedEstimate:
     w_ned: np.ndarray
 
 
-def bridge(last_w: tuple, t_s: float, h_m: float) -> BridgedEstimate | None:
+def bridge(last_w: tuple, t_s: float, h_m: float,
+           h_rate_m_s: float = math.nan) -> BridgedEstimate | None:
     """The last valid flow carried over a loss of flow, from what is still known.
 
-    ``w = (v - v_t)/d``: with the relative velocity unchanged, the sonar's height ``h``
-    rescales it, ``w = w_last h_last / h`` (toward the deck it grows, so the landing law
-    brakes instead of descending blind); the lateral part also decays to zero with
-    ``BRIDGE_TAU_S`` (the attitude loop levels the vehicle meanwhile).  None when the sonar
-    (now or then) has no reading."""
+    ``w = (v - v_t)/d``: the vertical part is measured when the sonar's range rate is
+    known (``w_z = -dh/dt / h``, the closing speed on the deck, :class:`.perceive.SonarRate`);
+    otherwise, with the relative velocity taken as unchanged, the sonar's height ``h``
+    rescales the last one, ``w = w_last h_last / h`` (toward the deck it grows, so the
+    landing law brakes instead of descending blind).  The lateral part is rescaled and
+    decays to zero with ``BRIDGE_TAU_S`` (the attitude loop levels the vehicle meanwhile).
+    None when the sonar (now or then) has no reading."""
     w_last, t_last, h_last = last_w
     if not (math.isfinite(h_m) and math.isfinite(h_last) and h_m > 0.0 and h_last > 0.0):
         return None
@@ -113,6 +116,8 @@ def bridge(last_w: tuple, t_s: float, h_m: float) -> BridgedEstimate | None:
     decay = math.exp(-max(t_s - t_last, 0.0) / BRIDGE_TAU_S)
     w = np.asarray(w_last, dtype=float) * scale
     w[:2] *= decay
+    if math.isfinite(h_rate_m_s):
+        w[2] = -h_rate_m_s / h_m
     return BridgedEstimate(t_s, w)
 
 
@@ -208,7 +213,7 @@ def control(state: ControlState, phase: ms.Phase, commands, p: Percept,
         # else on the last setpoint.
         bridged = None
         if state.last_w is not None and p.t_frame is not None:
-            bridged = bridge(state.last_w, p.t_frame, p.sonar_h_m)
+            bridged = bridge(state.last_w, p.t_frame, p.sonar_h_m, p.sonar_rate_m_s)
         if bridged is not None:
             state, u, sp = flow_setpoint(state, bridged, p.sonar_h_m, ctx)
             flight.append(Setpoint(*state.last_setpoint, t_ref_vehicle_s=p.t_frame))

@@ -112,7 +112,7 @@ class FlightLoop:
         if out.sp is not None:
             row.update(w=out.w.tolist(), u=out.u.tolist(), thrust_n=out.sp.thrust_n,
                        h_ratio=self.control.odo.h_ratio, sonar_m=p.sonar_h_m,
-                       bridged=out.bridged)
+                       sonar_rate_m_s=p.sonar_rate_m_s, bridged=out.bridged)
         self.log.add(row)
         if self.recorder is not None:
             self.recorder.step(self, p.frame, est, out.u, out.sp, row)

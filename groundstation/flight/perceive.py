@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import queue
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,8 +58,55 @@ def sonar_height_m(sonar) -> float:
     return sonar.current_distance / 100.0
 
 
+class SonarRate:
+    """The sonar's range rate (m/s, negative closing): a least-squares line through its
+    readings of the last ``window_s`` (by the vehicle's clock), NaN with fewer than
+    ``min_readings`` of them.
+
+    The loop feeds it the latest DISTANCE_SENSOR once a step (:meth:`add`); a reading is
+    taken once (by its time) and only in range.  It measures the closing speed on whatever
+    is below -- the deck, heaving or not -- which is what the flow's ``w_z = (v - v_t)_z/d``
+    holds: near the deck, where the camera may lose the texture, the vertical flow is
+    still measured (:func:`..control.bridge`).  A line through 0.6 s of 20 Hz readings
+    lags by ~0.3 s; its noise is ``sigma / 0.6 m/s`` for ``sigma`` of noise a reading
+    (the EZ0's 1 in steps alone: 0.012 m/s; with 1 in rms of echo noise besides, 0.045).
+    Readings further than ``max_residual_m`` rms from their line (a step: a deck edge)
+    give NaN."""
+
+    def __init__(self, window_s: float = 0.6, min_readings: int = 6,
+                 max_residual_m: float = 0.06):
+        self.window_s, self.min_readings = window_s, min_readings
+        self.max_residual_m = max_residual_m
+        self._readings: deque = deque(maxlen=64)      # (t_vehicle_s, range_m), oldest first
+
+    def add(self, sonar) -> None:
+        h = sonar_height_m(sonar)
+        if not math.isfinite(h):
+            return
+        t = sonar.time_boot_ms * 1e-3
+        if self._readings and t <= self._readings[-1][0]:
+            return
+        self._readings.append((t, h))
+
+    def rate_m_s(self) -> float:
+        if not self._readings:
+            return math.nan
+        newest = self._readings[-1][0]
+        pts = [r for r in self._readings if r[0] >= newest - self.window_s]
+        if len(pts) < self.min_readings:
+            return math.nan
+        t, h = np.array(pts).T
+        t, h = t - t.mean(), h - h.mean()
+        slope = float(np.dot(t, h) / np.dot(t, t))
+        # Readings that are no line -- a deck edge passing below (the range jumps to the
+        # floor), a spurious echo -- give no rate rather than a false one.
+        if np.sqrt(np.mean((h - slope * t) ** 2)) > self.max_residual_m:
+            return math.nan
+        return slope
+
+
 def observation(now: float, est, vehicle_state, synced: bool, att, sonar,
-                operator: ms.Operator | None) -> ms.Observation:
+                operator: ms.Operator | None, sonar_rate_m_s: float = math.nan) -> ms.Observation:
     """What the mission sees: ``att`` and ``sonar`` are ``(t_host_s, message)`` or None."""
     flow_valid = bool(est is not None and est.valid)
     st = vehicle_state
@@ -69,6 +117,7 @@ def observation(now: float, est, vehicle_state, synced: bool, att, sonar,
         sonar_age_s=now - sonar[0] if sonar else math.inf,
         sonar_m=sonar[1].current_distance / 100.0 if sonar else math.nan,
         sonar_t_s=sonar[1].time_boot_ms * 1e-3 if sonar else None,
+        sonar_rate_m_s=sonar_rate_m_s,
         flow_valid=flow_valid, w_z=float(est.w_ned[2]) if flow_valid else None, operator=operator)
 
 
@@ -82,6 +131,7 @@ class Percept:
     obs: ms.Observation           # what the mission decides on
     yaw_now_rad: float | None     # the vehicle's heading now (a flow law holds it)
     sonar_h_m: float              # the sonar range for gain scheduling, NaN if none
+    sonar_rate_m_s: float = math.nan   # its rate (SonarRate), NaN if not known
 
     @property
     def flow_valid(self) -> bool:
@@ -110,6 +160,7 @@ class Perceiver:
         self._stall = StallInjector.from_env(salt=2)     # a test hook; nothing unless set
         # Wall seconds waiting for frames (the emulator's share in lockstep) and in the flow.
         self.timing_s = {"waiting_for_frames": 0.0, "flow": 0.0}
+        self.sonar_rate = SonarRate()
 
     def perceive(self) -> Percept | None:
         """The step's percept; None when a lockstep stream has ended (in lockstep
@@ -141,9 +192,12 @@ class Perceiver:
         except queue.Empty:
             op = None
         sonar = c.latest_with_time("DISTANCE_SENSOR")     # one read for the mission and the law
+        self.sonar_rate.add(None if sonar is None else sonar[1])
+        rate = self.sonar_rate.rate_m_s()
         obs = observation(now, est, c.vehicle_state, c.timesync_synced,
-                          c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op)
+                          c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op, rate)
         att_now = c.attitude_at(now)
         return Percept(now=now, frame=frame, t_frame=t_frame, est=est, obs=obs,
                        yaw_now_rad=None if att_now is None else float(to_euler(att_now[0])[2]),
-                       sonar_h_m=sonar_height_m(None if sonar is None else sonar[1]))
+                       sonar_h_m=sonar_height_m(None if sonar is None else sonar[1]),
+                       sonar_rate_m_s=rate)

@@ -211,3 +211,28 @@ def test_an_unconfirmed_contact_times_out_back_to_landing():
     late, cmds = step(still, Observation(P.confirm_timeout_s + 0.1, **GOOD, armed=True,
                                          sonar_m=0.18, sonar_t_s=1.6), P)
     assert late.phase == Phase.LAND and [(c.kind, c.value) for c in cmds] == [("flow", "land")]
+
+
+def test_near_the_deck_a_loss_of_flow_is_flown_on_the_sonar():
+    """LAND below land_blind_height_m: invalid flow does not HOLD (the camera may lose a
+    plain floor tile this close).  With the sonar's rate known the bridge's vertical flow
+    is measured and the descent goes on for land_sonar_max_s; without it, only for
+    land_blind_max_s (the last flow rescaled, open loop); above that height, HOLD."""
+    landing = MissionState(phase=Phase.LAND, since_s=0.0)
+
+    def fly(sonar_m, rate, seconds):
+        state, phases = landing, []
+        for k in range(int(seconds * 25)):
+            state, _ = step(state, Observation(1.0 + 0.04 * k, **GOOD, armed=True,
+                                               sonar_m=sonar_m, sonar_rate_m_s=rate,
+                                               sonar_t_s=0.05 * k, flow_valid=False), P)
+            phases.append((1.0 + 0.04 * k, state.phase))
+        return phases
+
+    on_sonar = fly(0.5, -0.04, P.land_sonar_max_s - 0.5)
+    assert {ph for _, ph in on_sonar} == {Phase.LAND}
+    open_loop = fly(0.5, float("nan"), P.land_blind_max_s + 0.5)
+    first_hold = next(t for t, ph in open_loop if ph == Phase.HOLD)
+    assert abs(first_hold - 1.0 - P.land_blind_max_s) <= 0.05
+    high = fly(P.land_blind_height_m + 0.1, -0.04, 1.0)
+    assert high[-1][1] == Phase.HOLD
