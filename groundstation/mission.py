@@ -342,8 +342,8 @@ def _step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Miss
             if t - since < p.invalid_flow_hold_s:   # a dropped frame or two: ride it out
                 return replace(state, invalid_since_s=since), cmds
             blind_s = p.land_sonar_max_s if math.isfinite(obs.sonar_rate_m_s) else p.land_blind_max_s
-            if (ph == Phase.LAND and obs.sonar_m < p.land_blind_height_m
-                    and t - since < blind_s):               # the last metres: descend on
+            if ph == Phase.LAND and obs.sonar_m < p.land_blind_height_m and t - since < blind_s:
+                # the last metres: descend on
                 return replace(state, invalid_since_s=since), cmds
             return (_go(state, Phase.HOLD, t, "flow invalid: level on the sonar", resume=ph,
                         invalid_since_s=since, valid_run=0),

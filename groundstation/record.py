@@ -87,8 +87,8 @@ COLUMNS = (
     "condition", "est_dt_s", "w_x", "w_y", "w_z",
     # the mission and the law
     "phase", "law", "on_flow", "yaw_hold_rad", "event",
-    "sonar_h_m", "sonar_rate_m_s", "u_x", "u_y", "u_z", "sp_qw", "sp_qx", "sp_qy", "sp_qz", "thrust_n",
-    "thrust_frac", "tilt_clamped", "thrust_clamped", "int_x", "int_y", "int_z",
+    "sonar_h_m", "sonar_rate_m_s", "u_x", "u_y", "u_z", "sp_qw", "sp_qx", "sp_qy", "sp_qz",
+    "thrust_n", "thrust_frac", "tilt_clamped", "thrust_clamped", "int_x", "int_y", "int_z",
     "height_scale", "k_h_1_s", "w_star_1_s", "h_ratio", "flow_h_m", "resent",
     # the vehicle as last heard
     "mode", "armed", "att_qw", "att_qx", "att_qy", "att_qz", "sonar_m",
@@ -222,8 +222,9 @@ class StepRows:
         if u is not None and sp is not None:
             h = row.get("sonar_m")
             g = loop.gains
-            r.update(sonar_h_m=h, sonar_rate_m_s=row.get("sonar_rate_m_s"), u_x=u[0], u_y=u[1], u_z=u[2], sp_qw=sp.q[0], sp_qx=sp.q[1],
-                     sp_qy=sp.q[2], sp_qz=sp.q[3], thrust_n=sp.thrust_n,
+            r.update(sonar_h_m=h, sonar_rate_m_s=row.get("sonar_rate_m_s"), u_x=u[0], u_y=u[1],
+                     u_z=u[2], sp_qw=sp.q[0], sp_qx=sp.q[1], sp_qy=sp.q[2], sp_qz=sp.q[3],
+                     thrust_n=sp.thrust_n,
                      thrust_frac=sp.thrust_n / loop.vehicle.max_collective_thrust_n,
                      tilt_clamped=sp.tilt_clamped, thrust_clamped=sp.thrust_clamped,
                      height_scale=height_scale(g, h), h_ratio=row.get("h_ratio"))

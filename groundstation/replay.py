@@ -336,7 +336,7 @@ def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems,
             if inputs == "table" and r["sonar_h_m"] is not None:
                 h = r["sonar_h_m"]
             rate = sonar_rate.rate_m_s()
-            if inputs == "table" and r.get("sonar_rate_m_s") is not None:
+            if inputs == "table" and r["sonar_rate_m_s"] is not None:
                 rate = r["sonar_rate_m_s"]
             bridged = bridge(cs.last_w, r["t_frame_s"], h, rate)
             if bridged is not None:

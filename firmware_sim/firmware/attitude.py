@@ -23,17 +23,13 @@ class AttitudeGains:
 
     The defaults are not the thesis's flight values (4.11), :data:`THESIS_FLIGHT_GAINS`:
     those were tuned on the real vehicle, whose inertia the thesis does not give, and on
-    the assumed J = 0.0135 kg m^2 the roll/pitch rate loop -- crossover near Gamma/J,
-    behind the rotors' lag, the gyro's DLPF and the 100 Hz hold -- has a gain margin of
-    only 1.2-1.3 (a 20 % lighter airframe limit-cycles between the motor limits; measured
-    in SITL and by the linear model of tests/firmware/test_attitude_margin.py).  Alpha
-    keeps the flight value, Gamma is 0.3: a gain margin of 2.5-2.6 (8 dB) at the nominal
-    vehicle, >= 1.5 at the robustness sweep's worst corner (inertia x0.8, 60 ms rotors),
-    closed-loop poles at 12.5 rad/s, damping 0.89 (the flight gains': 2.75 and 56 rad/s).
-    Over 50 perturbed sweep landings: 47 landed (42 with the flight gains, 42 with the
-    thesis's simulation-1 alpha = 2.3 and Gamma = 0.3).  Yaw keeps its flight value (its
-    loop is slow, J_z = 0.024, and far from the limit).  See docs/architecture.md, "The
-    attitude loop's margin"."""
+    the assumed J = 0.0135 kg m^2 the roll/pitch rate loop (crossover near Gamma/J, behind
+    the rotors' lag, the gyro's DLPF and the 100 Hz hold) has a gain margin of only
+    1.2-1.3: a 20 % lighter airframe limit-cycles between the motor limits.  Alpha keeps
+    the flight value; Gamma = 0.3 gives 2.5 at the nominal vehicle and >= 1.5 over the
+    robustness sweep's vehicles (tests/firmware/test_attitude_margin.py).  Yaw keeps its
+    flight value (J_z = 0.024: slow, far from the limit).  The measurements and the sweep
+    comparison: docs/architecture.md, "The attitude loop's margin"."""
     gamma_n_m_s: tuple[float, ...] = spec((0.3, 0.3, 0.1), length=3, ge=0.0, le=50.0,
                                           unit="N m s/rad")
     alpha_n_m: float = spec(4.2, gt=0.0, le=100.0, unit="N m")

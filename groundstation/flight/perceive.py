@@ -131,11 +131,15 @@ class Percept:
     obs: ms.Observation           # what the mission decides on
     yaw_now_rad: float | None     # the vehicle's heading now (a flow law holds it)
     sonar_h_m: float              # the sonar range for gain scheduling, NaN if none
-    sonar_rate_m_s: float = math.nan   # its rate (SonarRate), NaN if not known
 
     @property
     def flow_valid(self) -> bool:
         return self.obs.flow_valid
+
+    @property
+    def sonar_rate_m_s(self) -> float:
+        """The sonar range's rate (:class:`SonarRate`), NaN if not known."""
+        return self.obs.sonar_rate_m_s
 
 
 class Perceiver:
@@ -193,11 +197,10 @@ class Perceiver:
             op = None
         sonar = c.latest_with_time("DISTANCE_SENSOR")     # one read for the mission and the law
         self.sonar_rate.add(None if sonar is None else sonar[1])
-        rate = self.sonar_rate.rate_m_s()
         obs = observation(now, est, c.vehicle_state, c.timesync_synced,
-                          c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op, rate)
+                          c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op,
+                          self.sonar_rate.rate_m_s())
         att_now = c.attitude_at(now)
         return Percept(now=now, frame=frame, t_frame=t_frame, est=est, obs=obs,
                        yaw_now_rad=None if att_now is None else float(to_euler(att_now[0])[2]),
-                       sonar_h_m=sonar_height_m(None if sonar is None else sonar[1]),
-                       sonar_rate_m_s=rate)
+                       sonar_h_m=sonar_height_m(None if sonar is None else sonar[1]))

@@ -23,11 +23,16 @@ from .harness import Harness, arm_in_guided
 DENIED, ACCEPTED = M.MAV_RESULT_DENIED, M.MAV_RESULT_ACCEPTED
 
 
-def true_tilt_deg(h) -> float:
-    """Angle between body z and NED z of the world's truth, by scipy (scalar last)."""
-    w, x, y, z = h.sitl.world.truth.q[-1]
+def tilt_deg(q) -> float:
+    """Angle between body z and NED z of ``q = (w, x, y, z)``, by scipy (scalar last)."""
+    w, x, y, z = q
     body_z = Rotation.from_quat([x, y, z, w]).apply([0.0, 0.0, 1.0])
     return math.degrees(math.acos(np.clip(body_z[2], -1.0, 1.0)))
+
+
+def true_tilt_deg(h) -> float:
+    """The tilt of the world's truth."""
+    return tilt_deg(h.sitl.world.truth.q[-1])
 
 
 def hover_thrust(h) -> float:
@@ -179,9 +184,7 @@ def test_a_60_deg_setpoint_is_flown_at_angle_max():
         h.setpoint(q, hover_thrust(h) / math.cos(math.radians(60)) * 0.6)
         h.tick()
         worst = max(worst, true_tilt_deg(h))
-        w, x, y, z = h.sitl.firmware.status.q
-        worst_estimated = max(worst_estimated, math.degrees(math.acos(np.clip(
-            Rotation.from_quat([x, y, z, w]).apply([0.0, 0.0, 1.0])[2], -1.0, 1.0))))
+        worst_estimated = max(worst_estimated, tilt_deg(h.sitl.firmware.status.q))
     assert h.sitl.firmware.status.q_desired is not None
     assert Q.to_euler(h.sitl.firmware.status.q_desired)[0] == pytest.approx(math.radians(angle_max),
                                                                           abs=1e-6)
