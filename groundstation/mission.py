@@ -226,7 +226,11 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
     height in a row, and flow frames in a row that show no closing speed
     (``|w_z| < still_flow``; a deck falling away shows w_z < 0, not contact)
     while the sonar reads touchdown height, and whether the closing speed
-    stopped at once this frame (an impact: a rising deck hitting the gear)."""
+    stopped at once this frame (an impact: a rising deck hitting the gear).
+    The impact compares two frames in a row only: across invalid frames the law
+    and the deck move w_z by more than ``impact_drop`` (a heaving deck falling
+    away over a gap of 0.3 s read as an impact, and the spool-down from 2 cm
+    over the deck landed at 0.59 m/s)."""
     low = obs.sonar_m <= p.touchdown_height_m
     if obs.sonar_t_s != state.sonar_t_s:
         state = replace(state, sonar_t_s=obs.sonar_t_s,
@@ -235,10 +239,11 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
     still = low and valid and abs(obs.w_z) < p.still_flow_1_s
     # An impact needs the deck within reach, with the sonar's inch of noise.
     near = obs.sonar_m <= p.touchdown_height_m + p.impact_margin_m
-    impact = (near and valid and state.last_w_z is not None
+    # A closing speed that stopped: it was closing (w_z > 0) the frame before.
+    impact = (near and valid and state.last_w_z is not None and state.last_w_z > 0.0
               and state.last_w_z - obs.w_z > p.impact_drop_1_s)
     return replace(state, still_frames=state.still_frames + 1 if still else 0,
-                   impact=impact, last_w_z=obs.w_z if valid else state.last_w_z)
+                   impact=impact, last_w_z=obs.w_z if valid else None)
 
 
 def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:

@@ -49,7 +49,8 @@ from flightmath.vehicle import Vehicle
 
 from .control.flow_control import FlowControlState, FlowGains, height_scale, scheduled_landing_gain
 from .flight.control import ControlContext, ControlState, bridge, flow_setpoint
-from .flight.perceive import FlowAttitude, SonarRate, flow_attitude, sonar_height_m
+from .flight.closing import ClosingSpeed
+from .flight.perceive import FlowAttitude, feed_closing, flow_attitude, sonar_height_m
 from .flow.pipeline import FlowParams, FlowPipeline
 from .link.telemetry import AttitudeBuffer
 from .link.tlog import mavlink_packet_length
@@ -278,7 +279,7 @@ def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems,
     """The flight loop's per-frame work again, step by step (see :func:`replay`): the
     loop's own perceive and control functions on the recorded telemetry and frames."""
     cs = ControlState()
-    sonar_rate = SonarRate()
+    closing = ClosingSpeed()
     flow_att = None
     prev_law = None
     out = []
@@ -292,7 +293,6 @@ def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems,
                             f"{len(tel_in.rx) - tel_in.offset}); replayed up to there")
             break
         tel_in.feed_to(r["n_rx"])
-        sonar_rate.add(tel_in.latest.get("DISTANCE_SENSOR"))   # as the Perceiver, once a step
         est = None
         q_flow = None
         if r["pipeline"]:
@@ -314,6 +314,7 @@ def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems,
             est = pipeline.process(image, r["t_frame_s"], q_flow)
         elif r["frame_seq"] is not None and telemetry is not None:
             image = frames.get(r["frame_seq"])
+        feed_closing(closing, tel_in.latest.get("DISTANCE_SENSOR"), est)   # as the Perceiver
         law = None if r["law"] is None else Law(r["law"])
         if law is not None and prev_law is None:       # as the control stage's FLOW command
             cs = replace(cs, ctrl=FlowControlState(np.zeros(3)))
@@ -335,7 +336,7 @@ def _steps(rec, tel_in, frames, pipeline, lag, ctx, telemetry, inputs, problems,
             h = sonar_height_m(tel_in.latest.get("DISTANCE_SENSOR"))
             if inputs == "table" and r["sonar_h_m"] is not None:
                 h = r["sonar_h_m"]
-            rate = sonar_rate.rate_m_s()
+            rate = closing.rate_m_s()
             if inputs == "table" and r["sonar_rate_m_s"] is not None:
                 rate = r["sonar_rate_m_s"]
             bridged = bridge(cs.last_w, r["t_frame_s"], h, rate)

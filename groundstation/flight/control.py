@@ -103,7 +103,7 @@ def bridge(last_w: tuple, t_s: float, h_m: float,
     """The last valid flow carried over a loss of flow, from what is still known.
 
     ``w = (v - v_t)/d``: the vertical part is measured when the sonar's range rate is
-    known (``w_z = -dh/dt / h``, the closing speed on the deck, :class:`.perceive.SonarRate`);
+    known (``w_z = -dh/dt / h``, the closing speed on the deck, :class:`.closing.ClosingSpeed`);
     otherwise, with the relative velocity taken as unchanged, the sonar's height ``h``
     rescales the last one, ``w = w_last h_last / h`` (toward the deck it grows, so the
     landing law brakes instead of descending blind).  The lateral part is rescaled and
@@ -153,11 +153,16 @@ def flow_setpoint(state: ControlState, est, h_m: float, ctx: ControlContext):
     dt = FRAME_DT_S if state.last_flow_t_s is None else \
         min(max(est.t_s - state.last_flow_t_s, DT_MIN_S), DT_MAX_S)
     m, g = ctx.vehicle.mass_kg, ctx.gains
+    # The integrals learn from measured flow only: a bridge is a prediction, and its
+    # errors are one-sided (the flow is lost as the deck closes in, and the held rate says
+    # closing after the deck has turned), which taught the landing integral to hover
+    # 3-25 cm over a heaving brick deck for 100 s.  Frozen as on a saturated axis.
+    frozen = (True, True, True) if isinstance(est, BridgedEstimate) else state.saturated
     if state.law == ms.Law.CLIMB:
-        u, ctrl = climb(state.ctrl, est.w_ned, dt, m, g, state.saturated, h_m,
+        u, ctrl = climb(state.ctrl, est.w_ned, dt, m, g, frozen, h_m,
                         ctx.mission.takeoff_height_m)
     else:
-        u, ctrl = _LAWS[state.law](state.ctrl, est.w_ned, dt, m, g, state.saturated, h_m)
+        u, ctrl = _LAWS[state.law](state.ctrl, est.w_ned, dt, m, g, frozen, h_m)
     sp = attitude_from_thrust_vector(u, state.yaw_hold_rad, ctx.max_tilt_rad,  # (4.31)
                                      THRUST_MIN_WEIGHT * m * GRAVITY_M_S2,
                                      THRUST_MAX_AVAILABLE * ctx.vehicle.max_collective_thrust_n)

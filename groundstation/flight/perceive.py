@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import queue
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +21,7 @@ from flightmath.quaternion import mul, to_euler
 
 from .. import mission as ms
 from ..link.telemetry import slerp
+from .closing import ClosingSpeed
 
 FLOW_ATTITUDE_PULL = 0.02   # a frame's pull toward the observer's attitude (~2 s at 25 Hz)
 
@@ -58,51 +58,11 @@ def sonar_height_m(sonar) -> float:
     return sonar.current_distance / 100.0
 
 
-class SonarRate:
-    """The sonar's range rate (m/s, negative closing): a least-squares line through its
-    readings of the last ``window_s`` (by the vehicle's clock), NaN with fewer than
-    ``min_readings`` of them.
-
-    The loop feeds it the latest DISTANCE_SENSOR once a step (:meth:`add`); a reading is
-    taken once (by its time) and only in range.  It measures the closing speed on whatever
-    is below -- the deck, heaving or not -- which is what the flow's ``w_z = (v - v_t)_z/d``
-    holds: near the deck, where the camera may lose the texture, the vertical flow is
-    still measured (:func:`..control.bridge`).  A line through 0.6 s of 20 Hz readings
-    lags by ~0.3 s; its noise is ``sigma / 0.6 m/s`` for ``sigma`` of noise a reading
-    (the EZ0's 1 in steps alone: 0.012 m/s; with 1 in rms of echo noise besides, 0.045).
-    Readings further than ``max_residual_m`` rms from their line (a step: a deck edge)
-    give NaN."""
-
-    def __init__(self, window_s: float = 0.6, min_readings: int = 6,
-                 max_residual_m: float = 0.06):
-        self.window_s, self.min_readings = window_s, min_readings
-        self.max_residual_m = max_residual_m
-        self._readings: deque = deque(maxlen=64)      # (t_vehicle_s, range_m), oldest first
-
-    def add(self, sonar) -> None:
-        h = sonar_height_m(sonar)
-        if not math.isfinite(h):
-            return
-        t = sonar.time_boot_ms * 1e-3
-        if self._readings and t <= self._readings[-1][0]:
-            return
-        self._readings.append((t, h))
-
-    def rate_m_s(self) -> float:
-        if not self._readings:
-            return math.nan
-        newest = self._readings[-1][0]
-        pts = [r for r in self._readings if r[0] >= newest - self.window_s]
-        if len(pts) < self.min_readings:
-            return math.nan
-        t, h = np.array(pts).T
-        t, h = t - t.mean(), h - h.mean()
-        slope = float(np.dot(t, h) / np.dot(t, t))
-        # Readings that are no line -- a deck edge passing below (the range jumps to the
-        # floor), a spurious echo -- give no rate rather than a false one.
-        if np.sqrt(np.mean((h - slope * t) ** 2)) > self.max_residual_m:
-            return math.nan
-        return slope
+def feed_closing(closing: ClosingSpeed, sonar, est) -> None:
+    """One step's sonar message (or None) and flow estimate (or None) into ``closing``."""
+    valid = est is not None and est.valid
+    closing.step(None if sonar is None else sonar.time_boot_ms * 1e-3, sonar_height_m(sonar),
+                 est.t_s if valid else None, float(est.w_ned[2]) if valid else None)
 
 
 def observation(now: float, est, vehicle_state, synced: bool, att, sonar,
@@ -138,7 +98,7 @@ class Percept:
 
     @property
     def sonar_rate_m_s(self) -> float:
-        """The sonar range's rate (:class:`SonarRate`), NaN if not known."""
+        """The range rate on what is below (:class:`.closing.ClosingSpeed`), NaN if not known."""
         return self.obs.sonar_rate_m_s
 
 
@@ -164,7 +124,7 @@ class Perceiver:
         self._stall = StallInjector.from_env(salt=2)     # a test hook; nothing unless set
         # Wall seconds waiting for frames (the emulator's share in lockstep) and in the flow.
         self.timing_s = {"waiting_for_frames": 0.0, "flow": 0.0}
-        self.sonar_rate = SonarRate()
+        self.closing = ClosingSpeed()
 
     def perceive(self) -> Percept | None:
         """The step's percept; None when a lockstep stream has ended (in lockstep
@@ -196,10 +156,10 @@ class Perceiver:
         except queue.Empty:
             op = None
         sonar = c.latest_with_time("DISTANCE_SENSOR")     # one read for the mission and the law
-        self.sonar_rate.add(None if sonar is None else sonar[1])
+        feed_closing(self.closing, None if sonar is None else sonar[1], est)
         obs = observation(now, est, c.vehicle_state, c.timesync_synced,
                           c.latest_with_time("ATTITUDE_QUATERNION"), sonar, op,
-                          self.sonar_rate.rate_m_s())
+                          self.closing.rate_m_s())
         att_now = c.attitude_at(now)
         return Percept(now=now, frame=frame, t_frame=t_frame, est=est, obs=obs,
                        yaw_now_rad=None if att_now is None else float(to_euler(att_now[0])[2]),

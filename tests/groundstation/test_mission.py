@@ -76,6 +76,25 @@ def test_a_rising_deck_hitting_the_gear_is_contact_at_once():
     assert slow.phase == Phase.LAND
 
 
+def test_a_drop_across_invalid_frames_is_no_impact():
+    """Over a gap in the flow the deck may fall away (w_z goes negative) without any
+    contact: the same drop as an impact, with an invalid frame between, is not one."""
+    state = MissionState(phase=Phase.LAND, last_w_z=0.27)
+    state, _ = step(state, Observation(1.0, **GOOD, armed=True, sonar_m=0.18, sonar_t_s=1.0,
+                                       flow_valid=False), P)
+    state, _ = step(state, Observation(1.04, **GOOD, armed=True, sonar_m=0.18, sonar_t_s=1.0,
+                                       flow_valid=True, w_z=-0.26), P)
+    assert state.phase == Phase.LAND and not state.impact
+    state, _ = step(state, Observation(1.08, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.05,
+                                       flow_valid=True, w_z=-0.6), P)
+    assert state.phase == Phase.LAND and not state.impact      # receding faster: no closing
+    state, _ = step(state, Observation(1.12, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.05,
+                                       flow_valid=True, w_z=0.35), P)
+    state, _ = step(state, Observation(1.16, **GOOD, armed=True, sonar_m=0.15, sonar_t_s=1.1,
+                                       flow_valid=True, w_z=0.02), P)
+    assert state.phase == Phase.TOUCHDOWN and state.impact     # closing, then stopped: it is
+
+
 def test_still_flow_over_one_low_sonar_reading_is_not_contact():
     """Tracking a falling deck 3 cm above it looks still; one noisy low reading
     seen over three frames must not pass for the deck."""
