@@ -1,0 +1,85 @@
+"""The last centimetres with the camera blind, over the thesis's heaving deck.
+
+A brick deck seen from 0.25 m is one uniform face: the flow is invalid there and the control
+stage bridges it (``flight.control.bridge``) on the closing speed of ``flight.closing``.  A
+vertical point mass through the real control stage (``flow_setpoint``, the setpoint's
+thrust), over ``z_G = 0.1 sin(0.6 pi t)`` (thesis simulation 2), with the EZ0 as the vehicle
+has it (whole inches, 1 in rms of echo noise, 20 Hz, seeded) and the ideal flow above the
+blind height.  Physics is the oracle: the gear must reach the deck, and gently.
+
+Found in the SITL (brick deck, land_sine): with the integrals learning from bridged frames,
+the vehicle hovered 3-25 cm over the deck for 100 s -- the flow is lost as the deck closes
+in, and the held rate says "closing" after the deck has turned, so the landing integral
+learnt to hold it up.  The integrals learn from measured flow only.
+"""
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import flowland_configs
+from flightmath.params import load
+from flightmath.quaternion import rotate
+from flightmath.vehicle import GRAVITY_M_S2, Vehicle
+from groundstation import mission as ms
+from groundstation.control.flow_control import FlowGains
+from groundstation.flight.closing import ClosingSpeed
+from groundstation.flight.control import ControlContext, ControlState, bridge, flow_setpoint
+
+VEHICLE = load(flowland_configs.path("vehicle.toml"), Vehicle)
+M, G = VEHICLE.mass_kg, GRAVITY_M_S2
+DT = 0.04
+GEAR_M = 0.152            # the sonar's range with the gear on the deck (its 6 in minimum)
+INCH_M = 0.0254
+OMEGA = 0.6 * math.pi
+
+
+def _deck(t):
+    return 0.1 * math.sin(OMEGA * t), 0.1 * OMEGA * math.cos(OMEGA * t)
+
+
+def _fly(seed, blind_m, t_end=120.0, h0=0.6):
+    """LAND from rest ``h0`` (gear) above the heaving deck; the flow is invalid while the
+    sonar's true range is below ``blind_m``.  -> (time of contact or None, closing speed
+    there, fraction of frames bridged)."""
+    rng = np.random.default_rng(seed)
+    ctx = ControlContext(VEHICLE, FlowGains(), ms.MissionParams(), math.radians(20.0))
+    state, closing = ControlState(law=ms.Law.LAND), ClosingSpeed()
+    z, vz = -(h0 + _deck(0.0)[0]), 0.0                 # NED z of the gear, deck mean at 0
+    t, bridged, frames = 0.0, 0, 0
+    while t < t_end:
+        deck_h, deck_rate = _deck(t)
+        gear = -z - deck_h
+        if gear <= 0.0:
+            return t, vz + deck_rate, bridged / max(frames, 1)
+        rng_m = gear + GEAR_M
+        t_read = math.floor(t * 20.0) / 20.0
+        inches = min(max(round(rng_m / INCH_M + rng.normal()), 6), 254)
+        sonar = int(round(inches * INCH_M * 100)) / 100.0
+        w = np.array([0.0, 0.0, (vz + deck_rate) / rng_m])
+        valid = rng_m >= blind_m
+        closing.step(t_read, sonar, t if valid else None, w[2] if valid else None)
+        est = SimpleNamespace(t_s=t, w_ned=w) if valid else \
+            bridge(state.last_w, t, sonar, closing.rate_m_s())
+        bridged += not valid
+        frames += 1
+        state, _, sp = flow_setpoint(state, est, sonar, ctx)
+        a = G - sp.thrust_n * rotate(sp.q, np.array([0.0, 0.0, 1.0]))[2] / M
+        z, vz = z + vz * DT + 0.5 * a * DT * DT, vz + a * DT
+        t += DT
+    return None, None, bridged / max(frames, 1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_blind_below_a_quarter_metre_the_gear_still_reaches_the_deck_gently(seed):
+    t_contact, speed, bridged = _fly(seed, blind_m=0.25)
+    assert t_contact is not None and t_contact < 30.0     # without the freeze: 47-83 s, or never
+    assert speed <= 0.2
+    assert bridged > 0.05                       # the blind stretch was flown, not skipped
+
+
+def test_with_the_flow_all_the_way_down_it_lands_as_before():
+    t_contact, speed, bridged = _fly(0, blind_m=0.0)
+    assert bridged == 0.0
+    assert t_contact is not None and speed <= 0.2
