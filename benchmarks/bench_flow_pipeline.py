@@ -1,8 +1,9 @@
 """Cost of the whole per-frame flow pipeline against the bare Lucas-Kanade calls it makes.
 
 Frames: a 640 x 480 rendered sequence (the test oracle's textured plane, combined motion with
-rotation), 208 grid points, one core (``cv2.setNumThreads(1)``).  Reference, measured in the
-same run on the same preprocessed frames, points and initial guesses: the two
+rotation), 208 cells, one core (``cv2.setNumThreads(1)``).  Reference, measured in the
+same run on the same preprocessed frames, points (the pipeline's per-cell corners) and
+initial guesses: the two
 ``cv2.calcOpticalFlowPyrLK`` calls per frame (forward and backward) and nothing else.
 Targets: ratio <= 1.3, >= 200 frames/s.  Prints one JSON line (the last line).
 
@@ -60,14 +61,21 @@ def main(n_frames: int = 60, repeats: int = 7) -> None:
         valid += bool(est is not None and est.valid)
 
     # The reference: exactly the LK calls the pipeline makes, on the same inputs.
-    prepared = [pipe.preprocess(f).image for f in frames]
+    # The points are the pipeline's own: its per-cell corners of the earlier frame (the
+    # grid when the corners are off), and the guess is its rotation prediction.
+    prep = [pipe.preprocess(f) for f in frames]
+    prepared = [f.image for f in prep]
     trk = pipe.tracker
     calls = []
+    n_points = []
     for k in range(1, n_frames):
         d_r = quat.to_matrix(quat.mul(quat.conj(quats[k - 1]), quats[k]))
-        px, _ = pipe.sphere.pixels_of_body_rays(pipe.grid_rays_b @ d_r)
+        pts = pipe.features_of(prep[k - 1])
+        rays = pipe.grid_rays_b if pts is pipe.grid else pipe.sphere.rays_body(pts)
+        px, _ = pipe.sphere.pixels_of_body_rays(rays @ d_r)
         g = px.astype(np.float32).reshape(-1, 1, 2)
-        p0 = pipe.grid.reshape(-1, 1, 2)
+        p0 = pts.reshape(-1, 1, 2)
+        n_points.append(len(pts))
         p1, _ = trk.lk(prepared[k - 1], prepared[k], p0, g)
         gb = (p1 + (p0 - g)).astype(np.float32)
         calls.append((prepared[k - 1], prepared[k], p0, g, p1, gb))
@@ -97,7 +105,8 @@ def main(n_frames: int = 60, repeats: int = 7) -> None:
 
     print(json.dumps({
         "benchmark": "flow_pipeline",
-        "image": "640x480", "points": len(pipe.grid), "threads": 1,
+        "image": "640x480", "cells": len(pipe.grid), "points_median": int(np.median(n_points)),
+        "threads": 1,
         "lk_window_px": params.lk_window_px, "pyramid_levels": params.pyramid_levels,
         "frames": n_frames, "valid_estimates": valid,
         "pipeline_ms_per_frame": round(per_frame_pipe * 1e3, 3),

@@ -4,7 +4,8 @@ Each library surface (``configs/surfaces/surfaces.toml``) is put on the deck (ti
 own scale) and on the floor (a deck photo, ``use = "deck"``, flies over gravel), with the
 webcam effects of ``configs/scenes/webcam_effects.toml``, and flown by the real two-process
 lockstep mission (:func:`groundstation.sitl.run`) over the built-in scenarios land_static,
-land_sine and land_sum_of_sines, seeds ``0 .. N-1``.  Per surface and scenario: landings,
+land_sine and land_sum_of_sines, seeds ``0 .. N-1``.  Per surface and scenario: landings (the
+mission touched down and the gear ended on the deck, not on the floor beside it),
 touchdown relative speed (median, worst), flow validity above 0.3 m (frames received with
 the vehicle more than 0.3 m above the deck, from the truth), the RMS flow error against the
 truth ``w = (v - v_deck)/d`` on the valid frames, and hover drift.
@@ -81,7 +82,9 @@ def one(job) -> dict:
         except Exception as exc:          # a mission that cannot start is a row, not a crash
             return {"surface": surface, "scenario": scenario, "seed": seed, "error": repr(exc)}
     return {"surface": surface, "scenario": scenario, "seed": seed,
-            "touched_down": s["touched_down"], "touchdown_rel_speed_m_s": s["touchdown_rel_speed_m_s"],
+            "touched_down": s["touched_down"], "on_deck": s["on_deck"],
+            "end_offset_m": s["end_offset_m"],
+            "touchdown_rel_speed_m_s": s["touchdown_rel_speed_m_s"],
             "hover_drift_m": s["hover_drift_m"], "sim_time_s": s["sim_time_s"],
             "wall_time_s": s["wall_time_s"], **flow_quality(s)}
 
@@ -94,7 +97,7 @@ def table(rows: list[dict]) -> tuple[list[dict], str]:
                   key=lambda k: (k[0], SCENARIOS.index(k[1]) if k[1] in SCENARIOS else 9))
     for surf, scen in keys:
         rs = [r for r in rows if r["surface"] == surf and r["scenario"] == scen]
-        ok = [r for r in rs if r.get("touched_down")]
+        ok = [r for r in rs if r.get("touched_down") and r.get("on_deck")]   # not beside it
         speeds = [r["touchdown_rel_speed_m_s"] for r in ok if r["touchdown_rel_speed_m_s"] is not None]
         valid = [r["valid_above_0_3"] for r in rs if r.get("valid_above_0_3") is not None]
         errs = [r["rms_err_1_s"] for r in rs if r.get("rms_err_1_s")]

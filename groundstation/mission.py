@@ -123,10 +123,11 @@ class MissionParams:
                                           "floor tile filling the view)")
     land_blind_max_s: float = spec(1.5, ge=0.0, le=10.0, unit="s",
                                    doc="the bridge on the last flow rescaled by the sonar")
-    land_sonar_max_s: float = spec(15.0, ge=0.0, le=60.0, unit="s",
+    land_sonar_max_s: float = spec(25.0, ge=0.0, le=60.0, unit="s",
                                    doc="the bridge with the vertical flow measured by the "
-                                       "sonar's rate (the lateral decays to none): from "
-                                       "0.7 m at w* = 0.1 1/s the deck is ~15 s away")
+                                       "closing-speed filter (the lateral decays to none): "
+                                       "from 0.7 m at w* = 0.1 1/s the gear is ln(0.7/0.152)/"
+                                       "0.1 = 15 s away")
     resume_valid_frames: int = spec(1, ge=1, le=100,
                                     doc="valid flow frames in a row before HOLD hands back to the "
                                         "flow law; more stops flow valid one frame in two from "

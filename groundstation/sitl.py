@@ -144,7 +144,10 @@ class TruthRecorder:
 
 
 def summarise(truth: dict, phases: list[tuple[float, str]], touched: bool, wall_s: float,
-              deadline_misses: int | None) -> dict:
+              deadline_misses: int | None, deck_half_size_m: float = math.inf) -> dict:
+    """The flight from the truth.  ``on_deck``: where it ended, the gear down within the
+    deck's square (a vehicle that drifted off the deck and set down on the floor beside it
+    has touched down, and not landed); ``end_offset_m``: how far from the deck's centre."""
     t, pos, vel, deck, centre, att = (truth[k] for k in ("t", "pos", "vel", "deck", "centre", "att"))
     height = -pos[:, 2] - deck[:, 0]                     # CoM above the deck top
     gear = deck[:, 2]                                    # gear above the surface below
@@ -168,6 +171,11 @@ def summarise(truth: dict, phases: list[tuple[float, str]], touched: bool, wall_
     land = [a for a, name in phases if name == "LAND"]
     if land:
         out.update(_touchdown(t, vel, deck, height, gear, land[0]))
+    out["on_deck"] = out["end_offset_m"] = None
+    if len(t):
+        off = np.abs(pos[-1, :2] - centre[-1, :2])
+        out["end_offset_m"] = round(float(np.hypot(*off)), 4)
+        out["on_deck"] = bool(gear[-1] <= 0.01 and off.max() <= deck_half_size_m)
     return out
 
 
@@ -202,7 +210,7 @@ def _publish_truth(tel, row: dict | None) -> None:
 
 
 def _deck_half_size_m(scenario: Path) -> float:
-    """The deck's half size from the scenario's world.toml, for the 3-D view only."""
+    """The deck's half size from the scenario's world.toml (the 3-D view; on the deck or not)."""
     import tomllib
     try:
         world = tomllib.loads((scenario / "world.toml").read_text())
@@ -431,7 +439,7 @@ def run(scenario: Path, seed: int = 0, max_time_s: float = 120.0, verbose: bool 
     touched = any(p == Phase.TOUCHDOWN.value for _, p in phases)
     table = truth.table()
     summary = summarise(table, phases, touched, time.monotonic() - start,
-                        emu_summary.get("overruns"))
+                        emu_summary.get("overruns"), _deck_half_size_m(scenario))
     summary["interrupted"] = interrupted
     summary["ticks"] = emu_summary.get("ticks")
     lat = emu_summary.get("latency", {})
@@ -534,5 +542,7 @@ def main(args) -> int:
     if "signal" in got:
         return 128 + int(got["signal"])
     # The scenario's own mission decides what success is (not the schema default).
-    ok = summary["touched_down"] or (mission.mission == "hover" and summary["hover_drift_m"] is not None)
+    # A landing ends with the gear on the deck, not on the floor beside it.
+    ok = (summary["touched_down"] and summary["on_deck"] is not False) or (
+        mission.mission == "hover" and summary["hover_drift_m"] is not None)
     return 0 if ok else 1

@@ -36,7 +36,9 @@ ACCEL_SIGMA_M_S2 = 0.7
 SONAR_SIGMA_M = 0.027      # 1 in of echo noise and the inch steps (0.0073 m rms)
 FLOW_SIGMA_FRAC = 0.03     # a valid frame's w_z: 3 % of it, and
 FLOW_SIGMA_1_S = 0.03      # 0.03 1/s (the table's worst z error is 0.02 1/s)
-RATE_KNOWN_SIGMA_M_S = 0.1   # the rate is reported once its sigma is below this
+# The rate is reported once its sigma is below this: from the sonar alone it settles at
+# 0.08-0.1 m/s (0.1 flickered: a landing on tiles, blind, lost its rate on the deck and held).
+RATE_KNOWN_SIGMA_M_S = 0.15
 START_RATE_SIGMA_M_S = 1.0
 GATE_SIGMA = 4.0
 RESET_AFTER = 3

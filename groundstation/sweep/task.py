@@ -30,11 +30,11 @@ import traceback
 from pathlib import Path
 
 # The summary's fields a row keeps as they are (groundstation sitl --json), in order.
-SUMMARY_FIELDS = ("touched_down", "touchdown_rel_speed_m_s", "bounce_m", "descent_max_rise_m",
+SUMMARY_FIELDS = ("touched_down", "on_deck", "end_offset_m", "touchdown_rel_speed_m_s", "bounce_m", "descent_max_rise_m",
                   "hover_drift_m", "height_rmse_m", "max_tilt_deg", "sim_time_s", "wall_time_s",
                   "deadline_misses", "interrupted", "ticks", "latency_sim_ms", "latency_wall_ms",
                   "truth_rows_lost")
-FLOAT_FIELDS = {"touchdown_rel_speed_m_s", "bounce_m", "descent_max_rise_m", "hover_drift_m",
+FLOAT_FIELDS = {"end_offset_m", "touchdown_rel_speed_m_s", "bounce_m", "descent_max_rise_m", "hover_drift_m",
                 "height_rmse_m", "max_tilt_deg", "sim_time_s", "wall_time_s", "latency_sim_ms",
                 "latency_wall_ms"}
 INT_FIELDS = {"deadline_misses", "ticks", "truth_rows_lost", "jit_compiles_emulator",
@@ -200,7 +200,8 @@ def row_of(mission: dict, summary: dict | None, status: str, reason: str, task_w
         if mission.get("kind") == "hover":
             row["success"] = row["hover_drift_m"] is not None
         else:
-            row["success"] = bool(row["touched_down"])
+            # Touched down with the gear on the deck (not on the floor beside it).
+            row["success"] = bool(row["touched_down"]) and row.get("on_deck") is not False
     else:
         row["success"] = False
     return row

@@ -26,7 +26,8 @@ def speeds(rows: list[dict], failure_speed_m_s: float) -> tuple[list[float], int
             ok, speed = r.get("status") == "ok" and _num(r.get("hover_drift_m")) is not None, 0.0
         else:
             speed = _num(r.get("touchdown_rel_speed_m_s"))
-            ok = r.get("status") == "ok" and bool(r.get("touched_down")) and speed is not None
+            ok = (r.get("status") == "ok" and bool(r.get("touched_down")) and speed is not None
+                  and r.get("on_deck") is not False)      # not on the floor beside the deck
         failures += not ok
         out.append(speed if ok else failure_speed_m_s)
     return out, failures
