@@ -71,7 +71,7 @@ def main(n_frames: int = 60, repeats: int = 7) -> None:
     for k in range(1, n_frames):
         d_r = quat.to_matrix(quat.mul(quat.conj(quats[k - 1]), quats[k]))
         pts = pipe.features_of(prep[k - 1])
-        rays = pipe.grid_rays_b if pts is pipe.grid else pipe.sphere.rays_body(pts)
+        rays = pipe.rays_of(pts)
         px, _ = pipe.sphere.pixels_of_body_rays(rays @ d_r)
         g = px.astype(np.float32).reshape(-1, 1, 2)
         p0 = pts.reshape(-1, 1, 2)

@@ -74,7 +74,12 @@ class CellCorners:
         blocks = blocks.reshape(self.n_cells, self.ch * self.cw)
         best = blocks.argmax(axis=1)
         score = blocks[np.arange(self.n_cells), best]
-        floor = self.min_relative * float(np.quantile(score, self.quantile))
+        # np.quantile's 'linear' method, by one partition (np.quantile costs ~0.1 ms here).
+        pos = self.quantile * (len(score) - 1)
+        lo = int(pos)
+        part = np.partition(score, (lo, min(lo + 1, len(score) - 1)))
+        q = part[lo] + (pos - lo) * (part[min(lo + 1, len(score) - 1)] - part[lo])
+        floor = self.min_relative * float(q)
         keep = np.flatnonzero(score > max(floor, 0.0))
         half = self._cell_origin[keep] + self._offsets[best[keep]]
         return (2.0 * half).astype(np.float32), keep, score[keep]

@@ -133,6 +133,14 @@ class FlowPipeline:
                                     camera_params.height_px, margin, params.corner_block_px,
                                     params.corner_min_relative)
                         if params.features == "cells" else None)
+        # The corners are half-resolution pixel centres (features.py): their body rays are a
+        # table, looked up instead of undistorting ~200 points a frame (0.15 ms).
+        self._corner_rays = None
+        if self.corners is not None:
+            hh, hw = self.corners.half_shape
+            jj, ii = np.meshgrid(np.arange(hw), np.arange(hh))
+            half = np.column_stack([jj.ravel(), ii.ravel()]).astype(np.float64)
+            self._corner_rays = self.sphere.rays_body(2.0 * half).reshape(hh, hw, 3)
         self.eta = np.asarray(params.plane_normal_ned, dtype=float)
         if not abs(np.linalg.norm(self.eta) - 1.0) < 1e-6:
             raise ValueError(f"plane_normal_ned must be a unit vector, got {self.eta}")
@@ -146,6 +154,13 @@ class FlowPipeline:
     def reset(self) -> None:
         self._prev = None
         self._signature = None
+
+    def rays_of(self, pts: np.ndarray) -> np.ndarray:
+        """Body rays (N, 3) of points from :meth:`features_of`."""
+        if pts is self.grid:
+            return self.grid_rays_b
+        half = (pts * 0.5).astype(np.intp)         # exact: corners are (2 j, 2 i)
+        return self._corner_rays[half[:, 1], half[:, 0]]
 
     def features_of(self, f: Prepared) -> np.ndarray:
         """The points (N, 2) float32 to track from frame ``f``."""
@@ -204,7 +219,7 @@ class FlowPipeline:
         pts0 = self.features_of(f0)
         if len(pts0) < p.min_inliers:
             return invalid(f"only {len(pts0)} cells hold a corner (< {p.min_inliers})")
-        rays0 = self.grid_rays_b if pts0 is self.grid else self.sphere.rays_body(pts0)
+        rays0 = self.rays_of(pts0)
         guess = None
         if p.predict_rotation:
             px, front = self.sphere.pixels_of_body_rays(rays0 @ d_r)
