@@ -19,8 +19,8 @@
   ``contact_still_frames`` frames over two readings (or the sonar alone for
   ``contact_readings`` readings in a row: it is noisy).  Level attitude;
   thrust ``settle_thrust`` of the weight (a gentle sink) until the contact
-  is confirmed (the impact itself, or ``confirm_readings`` sonar readings at
-  the deck), then ramped over ``spool_down_s`` to ``spool_down_thrust``
+  is confirmed (the impact itself, or ``confirm_readings`` of the last
+  ``confirm_window`` new sonar readings at the deck), then ramped over ``spool_down_s`` to ``spool_down_thrust``
   (which keeps the gear on a heaving deck: no bounce); disarm
   ``touchdown_hold_s`` after the confirmation; back to LAND if none comes
   within ``confirm_timeout_s``.  The vehicle disarming itself (its land
@@ -57,7 +57,7 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import Enum, StrEnum
 
-from flightmath.params import spec
+from flightmath.params import ConfigError, spec
 
 
 class Phase(str, Enum):
@@ -137,12 +137,19 @@ class MissionParams:
                                      doc="sonar with the gear down (its 6 in minimum reads 0.152)")
     touchdown_hold_s: float = spec(0.7, gt=0.0, le=10.0, unit="s",
                                    doc="from confirmed contact to disarm (spooling down)")
-    settle_thrust: float = spec(0.985, gt=0.0, le=1.0,
+    settle_thrust: float = spec(0.95, gt=0.0, le=1.0,
                                 doc="thrust until the contact is confirmed, as a fraction of "
-                                    "the weight: the sonar cannot tell the last cm, sink gently")
+                                    "the weight: the sonar cannot tell the last cm, sink "
+                                    "gently; below 1 - a/g for a deck heaving at a (the "
+                                    "thesis's: 0.36 m/s^2, 0.963), or the deck falls away from "
+                                    "the gear (0.985 hopped on it, unconfirmed, off its edge)")
     confirm_readings: int = spec(4, ge=1, le=100,
-                                 doc="new sonar readings at the deck in a row, after contact, "
-                                     "that confirm it")
+                                 doc="new sonar readings at the deck, of the last "
+                                     "confirm_window after contact, that confirm it")
+    confirm_window: int = spec(6, ge=1, le=100,
+                               doc="readings the confirmation counts over: the EZ0's inch of "
+                                   "noise reads 7 in on the deck one time in three, and 4 in a "
+                                   "row failed a brick deck's landing for 1.5 s, sitting on it")
     confirm_timeout_s: float = spec(1.5, gt=0.0, le=10.0, unit="s",
                                     doc="unconfirmed this long: not a landing, descend again")
     contact_readings: int = spec(8, ge=1, le=100,
@@ -164,6 +171,11 @@ class MissionParams:
     spool_down_s: float = spec(0.3, gt=0.0, le=10.0, unit="s",
                                doc="ramp from settle to spool once the contact is confirmed")
     arm_retry_s: float = spec(1.0, gt=0.0, le=10.0, unit="s")
+
+    def __post_init__(self):
+        if self.confirm_window < self.confirm_readings:
+            raise ConfigError("", "confirm_window", f"{self.confirm_window} readings can never "
+                              f"hold confirm_readings = {self.confirm_readings}")
 
 
 @dataclass(frozen=True)
@@ -197,6 +209,7 @@ class MissionState:
     invalid_since_s: float | None = None
     touchdown_since_s: float | None = None
     contact_readings: int = 0          # consecutive sonar readings at touchdown height
+    recent_low: tuple = ()             # TOUCHDOWN: the last new readings, at the deck or not
     still_frames: int = 0              # consecutive frames there with no closing speed
     impact: bool = False               # this frame's w_z dropped at once, at the deck
     confirmed_s: float | None = None   # TOUCHDOWN: when the contact was confirmed
@@ -235,7 +248,8 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
     low = obs.sonar_m <= p.touchdown_height_m
     if obs.sonar_t_s != state.sonar_t_s:
         state = replace(state, sonar_t_s=obs.sonar_t_s,
-                        contact_readings=state.contact_readings + 1 if low else 0)
+                        contact_readings=state.contact_readings + 1 if low else 0,
+                        recent_low=(state.recent_low + (low,))[-p.confirm_window:])
     valid = obs.flow_valid and obs.w_z is not None
     still = low and valid and abs(obs.w_z) < p.still_flow_1_s
     # An impact needs the deck within reach, with the sonar's inch of noise.
@@ -341,7 +355,8 @@ def _step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Miss
                 # reading the deck while the vehicle sinks (fresh readings).
                 confirmed = t if state.impact else None
                 return (_go(state, Phase.TOUCHDOWN, t, why, touchdown_since_s=t,
-                            confirmed_s=confirmed, invalid_since_s=None, contact_readings=0),
+                            confirmed_s=confirmed, invalid_since_s=None, contact_readings=0,
+                            recent_low=()),
                         [Command(CommandKind.SPOOL_DOWN, confirmed)])
         if not obs.flow_valid:
             since = state.invalid_since_s if state.invalid_since_s is not None else t
@@ -395,9 +410,10 @@ def _step(state: MissionState, obs: Observation, p: MissionParams) -> tuple[Miss
             return (_go(state, Phase.LAND, t, f"no contact: sonar {obs.sonar_m:.2f} m",
                         touchdown_since_s=None, confirmed_s=None, contact_readings=0,
                         still_frames=0), [Command(CommandKind.FLOW, Law.LAND)])
-        if state.confirmed_s is None and state.contact_readings >= p.confirm_readings:
+        if state.confirmed_s is None and sum(state.recent_low) >= p.confirm_readings:
             state = replace(state, confirmed_s=t, log=_logged(
-                state.log, f"{t:7.2f} TOUCHDOWN: confirmed, sonar x{state.contact_readings}"))
+                state.log, f"{t:7.2f} TOUCHDOWN: confirmed, sonar {sum(state.recent_low)} of "
+                           f"{len(state.recent_low)}"))
         if state.confirmed_s is not None and t - state.confirmed_s >= p.touchdown_hold_s:
             return state, [Command(CommandKind.DISARM)]
         return state, [Command(CommandKind.SPOOL_DOWN, state.confirmed_s)]

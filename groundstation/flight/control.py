@@ -20,7 +20,8 @@ from flightmath.vehicle import GRAVITY_M_S2, Vehicle
 
 from .. import mission as ms
 from ..control import odometry
-from ..control.flow_control import FlowControlState, FlowGains, climb, hover, landing
+from ..control.flow_control import (FlowControlState, FlowGains, climb, height_scale, hover,
+                                    landing)
 from ..control.thrust_vector import AttitudeSetpoint, attitude_from_thrust_vector
 from .perceive import Percept
 
@@ -157,12 +158,21 @@ def flow_setpoint(state: ControlState, est, h_m: float, ctx: ControlContext):
     # errors are one-sided (the flow is lost as the deck closes in, and the held rate says
     # closing after the deck has turned), which taught the landing integral to hover
     # 3-25 cm over a heaving brick deck for 100 s.  Frozen as on a saturated axis.
-    frozen = (True, True, True) if isinstance(est, BridgedEstimate) else state.saturated
+    bridged = isinstance(est, BridgedEstimate)
+    frozen = (True, True, True) if bridged else state.saturated
     if state.law == ms.Law.CLIMB:
         u, ctrl = climb(state.ctrl, est.w_ned, dt, m, g, frozen, h_m,
                         ctx.mission.takeoff_height_m)
     else:
         u, ctrl = _LAWS[state.law](state.ctrl, est.w_ned, dt, m, g, frozen, h_m)
+    if bridged and state.last_w is not None:
+        # The lateral integral holds a trim force (a centre-of-mass offset, a wind, the
+        # observer's tilt error): hold that force, ``c(h_last) ki I``, not the integral, whose
+        # part the gain schedule ``c(h)`` scales with the height -- at a quarter of it,
+        # descending blind over tiles from 0.55 m lost the trim and drifted off the deck.
+        held = height_scale(g, state.last_w[2]) - height_scale(g, h_m)
+        u = u.copy()
+        u[:2] += held * np.asarray(g.ki_n)[:2] * np.asarray(state.ctrl.integral)[:2]
     sp = attitude_from_thrust_vector(u, state.yaw_hold_rad, ctx.max_tilt_rad,  # (4.31)
                                      THRUST_MIN_WEIGHT * m * GRAVITY_M_S2,
                                      THRUST_MAX_AVAILABLE * ctx.vehicle.max_collective_thrust_n)

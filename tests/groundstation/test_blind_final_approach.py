@@ -83,3 +83,31 @@ def test_with_the_flow_all_the_way_down_it_lands_as_before():
     t_contact, speed, bridged = _fly(0, blind_m=0.0)
     assert bridged == 0.0
     assert t_contact is not None and speed <= 0.2
+
+
+def test_over_a_loss_of_flow_the_lateral_trim_force_is_held_as_the_height_drops():
+    """The lateral integral trims a steady force (here a side force of 2 % of the weight:
+    a centre-of-mass offset, a breeze).  Point mass in x at a fixed attitude response: flown
+    on the flow at 0.55 m until trimmed, then blind (bridged) while the height drops to 0.15 m
+    in 6 s.  The gain schedule scales the integral's part with the height; the trim force
+    must not go with it: the drift over the blind 6 s stays within 3 cm (losing 73 % of the
+    trim, 0.5 * 0.73 * 0.02 g * 36 = 2.6 m)."""
+    ctx = ControlContext(VEHICLE, FlowGains(), ms.MissionParams(), math.radians(20.0))
+    state = ControlState(law=ms.Law.HOVER)
+    side = 0.02 * M * G
+    x = vx = 0.0
+    t = 0.0
+    drift_from = None
+    while t < 26.0:
+        blind = t >= 20.0
+        h = 0.55 if not blind else max(0.15, 0.55 - (t - 20.0) * 0.4 / 6.0)
+        w = np.array([vx / h, 0.0, 0.0])
+        est = (bridge(state.last_w, t, h) if blind else SimpleNamespace(t_s=t, w_ned=w))
+        if blind and drift_from is None:
+            drift_from = x
+        state, u, sp = flow_setpoint(state, est, h, ctx)
+        f = sp.thrust_n * rotate(sp.q, np.array([0.0, 0.0, -1.0]))   # NED force of the rotors
+        a = (f[0] + side) / M
+        x, vx = x + vx * DT + 0.5 * a * DT * DT, vx + a * DT
+        t += DT
+    assert abs(vx) < 0.02 and abs(x - drift_from) < 0.03

@@ -1,6 +1,8 @@
 """The mission state machine driven through its phases by observations."""
 import dataclasses
 
+import pytest
+
 from groundstation.mission import MissionParams, MissionState, Observation, Phase, step
 
 P = MissionParams(hover_s=5.0)
@@ -255,3 +257,19 @@ def test_near_the_deck_a_loss_of_flow_is_flown_on_the_sonar():
     assert abs(first_hold - 1.0 - P.land_blind_max_s) <= 0.05
     high = fly(P.land_blind_height_m + 0.1, -0.04, 1.0)
     assert high[-1][1] == Phase.HOLD
+
+
+def test_a_contact_on_a_noisy_sonar_is_confirmed_by_most_readings_not_a_run():
+    """Sitting on the deck the EZ0's inch of noise reads 7 in one time in three: 4 of the
+    last 6 readings at the deck confirm the contact, a run of 4 is not needed; 3 of 6 do not."""
+    def touchdown(lows):
+        state = MissionState(phase=Phase.TOUCHDOWN, touchdown_since_s=0.0)
+        for k, low in enumerate(lows):
+            state, _ = step(state, Observation(0.05 * (k + 1), **GOOD, armed=True,
+                                               sonar_m=0.15 if low else 0.18,
+                                               sonar_t_s=0.05 * (k + 1)), P)
+        return state
+    assert touchdown([1, 0, 1, 1, 0, 1]).confirmed_s is not None
+    assert touchdown([1, 0, 1, 0, 0, 1, 0, 1]).confirmed_s is None
+    with pytest.raises(ValueError, match="confirm_window"):
+        MissionParams(confirm_window=3)
