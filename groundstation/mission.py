@@ -123,6 +123,14 @@ class MissionParams:
                                           "floor tile filling the view)")
     land_blind_max_s: float = spec(1.5, ge=0.0, le=10.0, unit="s",
                                    doc="the bridge on the last flow rescaled by the sonar")
+    land_blind_speed_m_s: float = spec(0.1, ge=0.0, le=1.0, unit="m/s",
+                                       doc="a descent blind for over land_blind_after_s closes "
+                                           "at least this fast (w* h is 0.05 m/s at 0.5 m: 13 s "
+                                           "to the deck, and 0.1 deg of attitude error drifts "
+                                           "1.7 m in them; at 0.1 m/s 4 s, 0.16 m); 0: w* alone")
+    land_blind_after_s: float = spec(1.0, ge=0.0, le=10.0, unit="s",
+                                     doc="flow lost this long: blind (a brick deck's flicker "
+                                         "of a few frames is not)")
     land_sonar_max_s: float = spec(25.0, ge=0.0, le=60.0, unit="s",
                                    doc="the bridge with the vertical flow measured by the "
                                        "closing-speed filter (the lateral decays to none): "

@@ -160,6 +160,15 @@ def flow_setpoint(state: ControlState, est, h_m: float, ctx: ControlContext):
     # 3-25 cm over a heaving brick deck for 100 s.  Frozen as on a saturated axis.
     bridged = isinstance(est, BridgedEstimate)
     frozen = (True, True, True) if bridged else state.saturated
+    p = ctx.mission
+    if (bridged and state.law == ms.Law.LAND and state.last_w is not None
+            and est.t_s - state.last_w[1] > p.land_blind_after_s and h_m > 0.0):
+        # Blind for a while (a textureless deck): close at least at land_blind_speed, or
+        # the attitude's tenth of a degree carries the vehicle off the deck meanwhile (tiles,
+        # static deck: 4 of 10 landings ended on the floor beside it).  A taper to a third
+        # over the last 0.15 m landed harder over the sine deck (0.27-0.30 m/s, 0.24-0.25
+        # without): the deck's heave, not the descent, sets that contact.
+        g = replace(g, landing_w_star_1_s=max(g.landing_w_star_1_s, p.land_blind_speed_m_s / h_m))
     if state.law == ms.Law.CLIMB:
         u, ctrl = climb(state.ctrl, est.w_ned, dt, m, g, frozen, h_m,
                         ctx.mission.takeoff_height_m)

@@ -39,17 +39,17 @@ def _deck(t):
     return 0.1 * math.sin(OMEGA * t), 0.1 * OMEGA * math.cos(OMEGA * t)
 
 
-def _fly(seed, blind_m, t_end=120.0, h0=0.6):
+def _fly(seed, blind_m, t_end=120.0, h0=0.6, deck=_deck):
     """LAND from rest ``h0`` (gear) above the heaving deck; the flow is invalid while the
     sonar's true range is below ``blind_m``.  -> (time of contact or None, closing speed
     there, fraction of frames bridged)."""
     rng = np.random.default_rng(seed)
     ctx = ControlContext(VEHICLE, FlowGains(), ms.MissionParams(), math.radians(20.0))
     state, closing = ControlState(law=ms.Law.LAND), ClosingSpeed()
-    z, vz = -(h0 + _deck(0.0)[0]), 0.0                 # NED z of the gear, deck mean at 0
+    z, vz = -(h0 + deck(0.0)[0]), 0.0                  # NED z of the gear, deck mean at 0
     t, bridged, frames = 0.0, 0, 0
     while t < t_end:
-        deck_h, deck_rate = _deck(t)
+        deck_h, deck_rate = deck(t)
         gear = -z - deck_h
         if gear <= 0.0:
             return t, vz + deck_rate, bridged / max(frames, 1)
@@ -77,6 +77,17 @@ def test_blind_below_a_quarter_metre_the_gear_still_reaches_the_deck_gently(seed
     assert t_contact is not None and t_contact < 30.0     # without the freeze: 47-83 s, or never
     assert speed <= 0.2
     assert bridged > 0.05                       # the blind stretch was flown, not skipped
+
+
+def test_blind_from_the_hover_height_a_static_deck_is_reached_in_seconds():
+    """Tiles below 0.6 m: the camera sees one plain face and the whole descent is blind.
+    On w* alone (0.05 m/s at 0.5 m) the deck is 13 s away, and an attitude error of a tenth
+    of a degree drifts 1.7 m meanwhile; blind for over land_blind_after_s the descent closes
+    at land_blind_speed_m_s (0.1 m/s) at least: ~5 s, gently."""
+    t_contact, speed, bridged = _fly(0, blind_m=0.6, h0=0.5, deck=lambda t: (0.0, 0.0))
+    assert bridged > 0.7
+    assert t_contact is not None and t_contact < 7.0     # on w* alone: 12.1 s
+    assert speed <= 0.15
 
 
 def test_with_the_flow_all_the_way_down_it_lands_as_before():
