@@ -46,8 +46,12 @@ class _Flight:
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                      env=env)
         self.err: list[str] = []
-        self._t = threading.Thread(target=lambda: self.err.extend(self.proc.stderr), daemon=True)
-        self._t.start()
+        self._out: list[str] = []
+        self._t = [threading.Thread(target=lambda: self.err.extend(self.proc.stderr), daemon=True),
+                   threading.Thread(target=lambda: self._out.append(self.proc.stdout.read()),
+                                    daemon=True)]
+        for t in self._t:
+            t.start()
 
     def wait_phase(self, name: str, timeout_s: float = 240.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -57,6 +61,14 @@ class _Flight:
             assert self.proc.poll() is None, "".join(self.err)[-2000:]
             time.sleep(0.05)
         raise AssertionError(f"no {name} phase: " + "".join(self.err)[-2000:])
+
+    def finish(self, timeout_s: float = 60.0) -> str:
+        """Its stdout once it has exited.  Not ``communicate()``: that reads stderr too, against
+        the watcher thread (two readers of one pipe; the thread then died on a closed file)."""
+        self.proc.wait(timeout_s)
+        for t in self._t:
+            t.join(timeout_s)
+        return "".join(self._out)
 
     def radio_folders(self) -> list[str]:
         return [p for p in os.listdir(self.tmp) if p.startswith("radio-")]
@@ -69,7 +81,7 @@ def test_a_signal_in_flight_stops_the_emulator_and_says_so(tmp_path, sig):
     kids = _children(f.proc.pid)
     assert kids and f.radio_folders()
     f.proc.send_signal(sig)
-    out, _ = f.proc.communicate(timeout=60)
+    out = f.finish()
     assert f.proc.returncode == 128 + sig, (f.proc.returncode, "".join(f.err)[-2000:])
     assert "interrupted: True" in out and "touched_down: False" in out
     assert not any(_alive(k) for k in kids)
@@ -82,7 +94,7 @@ def test_the_emulator_dies_with_a_killed_ground_station(tmp_path):
     kids = _children(f.proc.pid)
     assert kids
     f.proc.kill()
-    f.proc.wait(10)
+    f.finish(10)
     deadline = time.monotonic() + 15
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
