@@ -220,6 +220,7 @@ class MissionState:
     recent_low: tuple = ()             # TOUCHDOWN: the last new readings, at the deck or not
     still_frames: int = 0              # consecutive frames there with no closing speed
     impact: bool = False               # this frame's w_z dropped at once, at the deck
+    turned: bool = False               # this frame's w_z turned from closing to opening there
     confirmed_s: float | None = None   # TOUCHDOWN: when the contact was confirmed
     last_w_z: float | None = None
     sonar_t_s: float | None = None     # vehicle time of the last sonar reading counted
@@ -265,8 +266,15 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
     # A closing speed that stopped: it was closing (w_z > 0) the frame before.
     impact = (near and valid and state.last_w_z is not None and state.last_w_z > 0.0
               and state.last_w_z - obs.w_z > p.impact_drop_1_s)
+    # A closing speed that turned to opening in one frame at the sonar's minimum: the
+    # gear met a rising deck as it slowed at its crest (they matched speeds, then the
+    # deck fell away from under it: land_sine, seed 0).  In the air the landing law
+    # holds w_z at w* > 0, so it turns at the deck only; by more than still flow, so
+    # that tracking a falling deck an inch above it (w_z ~ 0 in noise) is not one.
+    turned = (low and valid and state.last_w_z is not None and state.last_w_z > 0.0 >= obs.w_z
+              and state.last_w_z - obs.w_z >= p.still_flow_1_s)
     return replace(state, still_frames=state.still_frames + 1 if still else 0,
-                   impact=impact, last_w_z=obs.w_z if valid else None)
+                   impact=impact, turned=turned, last_w_z=obs.w_z if valid else None)
 
 
 def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:
@@ -276,6 +284,8 @@ def _contact(state: MissionState, obs: Observation, p: MissionParams) -> str:
     (~1 in rms noise) needs a longer run of readings to be believed."""
     if state.impact:
         return f"contact: sonar {obs.sonar_m:.2f} m, closing speed stopped at once (impact)"
+    if state.turned:
+        return f"contact: sonar {obs.sonar_m:.2f} m, closing speed turned to opening"
     if state.still_frames >= p.contact_still_frames and state.contact_readings >= 2:
         return f"contact: sonar {obs.sonar_m:.2f} m, flow still x{state.still_frames}"
     if state.contact_readings >= p.contact_readings:

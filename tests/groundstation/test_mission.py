@@ -78,6 +78,27 @@ def test_a_rising_deck_hitting_the_gear_is_contact_at_once():
     assert slow.phase == Phase.LAND
 
 
+def test_a_closing_speed_turning_at_the_deck_is_contact():
+    """A rising deck slowing at its crest under gear that met it at the same speed: w_z
+    falls smoothly through zero (no impact, never still for three frames) as the deck
+    turns away (land_sine, seed 0, flew off it 0.13 m).  A turn at the sonar's minimum is
+    contact, unconfirmed; the same turn an inch up, or a flicker about zero, is not."""
+    trace = [(0.15, 0.218), (0.18, 0.14), (0.20, 0.051), (0.15, -0.034)]   # the flight's frames
+    state = MissionState(phase=Phase.LAND)
+    for k, (sonar, w_z) in enumerate(trace):
+        state, cmds = step(state, Observation(1.0 + 0.04 * k, **GOOD, armed=True, sonar_m=sonar,
+                                              sonar_t_s=1.0 + 0.05 * k, flow_valid=True,
+                                              w_z=w_z), P)
+        assert (state.phase == Phase.TOUCHDOWN) == (k == 3), k
+    assert [(c.kind, c.value) for c in cmds] == [("spool_down", None)]
+    for sonar, last, w_z in ((0.20, 0.051, -0.034),      # an inch above the minimum
+                             (0.15, 0.01, -0.01),        # noise about zero, tracking
+                             (0.15, 0.051, 0.01)):       # slowing, not turned
+        state, _ = step(MissionState(phase=Phase.LAND, last_w_z=last), Observation(
+            1.0, **GOOD, armed=True, sonar_m=sonar, sonar_t_s=1.0, flow_valid=True, w_z=w_z), P)
+        assert state.phase == Phase.LAND, (sonar, last, w_z)
+
+
 def test_a_drop_across_invalid_frames_is_no_impact():
     """Over a gap in the flow the deck may fall away (w_z goes negative) without any
     contact: the same drop as an impact, with an invalid frame between, is not one."""
