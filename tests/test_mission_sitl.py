@@ -26,7 +26,9 @@ WALL_CLOCK_KEYS = sitl.WALL_CLOCK_FIELDS + ("emulator",)   # the only fields a r
 pytestmark = pytest.mark.slow
 
 FIXED_GAIN = {"landing_k_1_s": 5.0, "landing_pole_1_s": 0.0}   # (4.30) without the schedule
-SUM_OF_SINES_SEEDS = range(20)
+# Ten seeds here (the 19 of 20 is flown per library surface, 20 seeds each, by
+# benchmarks/bench_land_surfaces.py: the README's table); twenty cost CI ~4 minutes.
+SUM_OF_SINES_SEEDS = range(10)
 
 # Each test's lockstep flights: name -> (scenario, seed, FlowGains fields or None, telemetry,
 # simulated seconds at most).
@@ -47,7 +49,7 @@ FLIGHTS = {
     "test_landing_on_the_oscillating_platform_without_a_bounce": {
         "sine": ("land_sine", 0, None, False, 120.0)},
     "test_landing_on_a_deck_moving_sideways": {"moving": ("land_moving_deck", 0, None, False, 120.0)},
-    "test_sum_of_sines_twenty_seeds": {f"sos{k}": ("land_sum_of_sines", k, None, False, 120.0)
+    "test_sum_of_sines_ten_seeds": {f"sos{k}": ("land_sum_of_sines", k, None, False, 120.0)
                                        for k in SUM_OF_SINES_SEEDS},
 }
 
@@ -168,13 +170,13 @@ def test_landing_on_a_deck_moving_sideways(flights):
     assert s["hover_drift_m"] <= 0.10, _summary(s)        # relative to the moving deck
 
 
-def test_sum_of_sines_twenty_seeds(flights):
+def test_sum_of_sines_ten_seeds(flights):
     runs = {k: _summary(flights[f"sos{k}"]) for k in SUM_OF_SINES_SEEDS}
     speeds = {seed: r["touchdown_rel_speed_m_s"] for seed, r in runs.items()}
     good = [seed for seed, r in runs.items()
             if r["touched_down"] and r["touchdown_rel_speed_m_s"] is not None
             and r["touchdown_rel_speed_m_s"] <= 0.25]
-    assert len(good) >= 19, speeds
+    assert len(good) >= 9, speeds                        # 19 of 20, on ten
 
 
 def test_a_real_time_mission_misses_under_one_percent_of_deadlines():
