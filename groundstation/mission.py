@@ -15,7 +15,9 @@
 * LAND: GUIDED_NOGPS; the flow landing law (4.30).
 * TOUCHDOWN: the gear is on the deck -- the sonar at touchdown height and
   the flow's closing speed stopping at once (an impact: a rising deck
-  hitting the gear; the sonar within ``impact_margin_m``) or showing none for
+  hitting the gear; the sonar within ``impact_margin_m``), turning from closing
+  to opening in one frame at the sonar's minimum (gear that met a rising deck
+  at its crest, at its speed, as the deck turns away) or showing none for
   ``contact_still_frames`` frames over two readings (or the sonar alone for
   ``contact_readings`` readings in a row: it is noisy).  Level attitude;
   thrust ``settle_thrust`` of the weight (a gentle sink) until the contact
