@@ -209,7 +209,11 @@ def test_groundstation_link_command(emulator):
     lines = out.stdout.splitlines()
     assert lines[0] == "vehicle: type 2, mode STABILIZE, disarmed"
     assert "param ATT_ALPHA = 4" in lines and "mode ALT_HOLD: result 0" in lines
-    assert lines[-1].startswith("ALT_HOLD") and "sonar 0.1" in lines[-1] and "loss 0.0%" in lines[-1]
+    assert lines[-1].startswith("ALT_HOLD") and "loss 0.0%" in lines[-1]
+    # On the deck the EZ0 reads its 6 in minimum (0.152 m) plus its ~1 in of echo noise, and
+    # which reading the last line shows depends on the wall clock: 6-9 in, never a height.
+    sonar = float(lines[-1].split("sonar")[1].split()[0])
+    assert 0.15 <= sonar <= 0.23, lines[-1]
     bad = subprocess.run([sys.executable, "-m", "groundstation.cli", "link", "--connect",
                           "/dev/no-such-radio"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "/dev/no-such-radio" in bad.stderr
