@@ -265,16 +265,18 @@ def _count_contact(state: MissionState, obs: Observation, p: MissionParams) -> M
     still = low and valid and abs(obs.w_z) < p.still_flow_1_s
     # An impact needs the deck within reach, with the sonar's inch of noise.
     near = obs.sonar_m <= p.touchdown_height_m + p.impact_margin_m
-    # A closing speed that stopped: it was closing (w_z > 0) the frame before.
-    impact = (near and valid and state.last_w_z is not None and state.last_w_z > 0.0
-              and state.last_w_z - obs.w_z > p.impact_drop_1_s)
-    # A closing speed that turned to opening in one frame at the sonar's minimum: the
-    # gear met a rising deck as it slowed at its crest (they matched speeds, then the
-    # deck fell away from under it: land_sine, seed 0).  In the air the landing law
-    # holds w_z at w* > 0, so it turns at the deck only; by more than still flow, so
-    # that tracking a falling deck an inch above it (w_z ~ 0 in noise) is not one.
-    turned = (low and valid and state.last_w_z is not None and state.last_w_z > 0.0 >= obs.w_z
-              and state.last_w_z - obs.w_z >= p.still_flow_1_s)
+    # How much the closing speed fell since the frame before, when it was closing then
+    # (w_z > 0) and both frames are valid; 0 otherwise.
+    closing_before = valid and state.last_w_z is not None and state.last_w_z > 0.0
+    drop = state.last_w_z - obs.w_z if closing_before else 0.0
+    # It stopped at once: an impact.
+    impact = near and drop > p.impact_drop_1_s
+    # It turned to opening in one frame at the sonar's minimum: the gear met a rising deck
+    # as it slowed at its crest (they matched speeds, then the deck fell away from under it:
+    # land_sine, seed 0).  In the air the landing law holds w_z at w* > 0, so it turns at
+    # the deck only; by more than still flow, so that tracking a falling deck an inch above
+    # it (w_z ~ 0 in noise) is not one.
+    turned = low and closing_before and obs.w_z <= 0.0 and drop >= p.still_flow_1_s
     return replace(state, still_frames=state.still_frames + 1 if still else 0,
                    impact=impact, turned=turned, last_w_z=obs.w_z if valid else None)
 
